@@ -1,0 +1,5 @@
+"""Placeholder: the ellipse_path integrator is being written (issue 4)."""
+
+
+def register():
+    pass

@@ -1,0 +1,24 @@
+"""mi_ellipse: elliptical projection texture filtering for Mitsuba 3."""
+from setuptools import setup
+
+setup(
+    name="mi_ellipse",
+    version="0.1.0",
+    description="Elliptical projection (EWA) texture filtering for Mitsuba 3 on Dr.Jit",
+    python_requires=">=3.9",
+    # The Mitsuba plugins live in the top-level plugins/ folder (one plugin per
+    # module, as in Mitsuba) and are installed as the subpackage mi_ellipse.plugins.
+    packages=["mi_ellipse", "mi_ellipse.plugins"],
+    package_dir={"mi_ellipse": "mi_ellipse", "mi_ellipse.plugins": "plugins"},
+    install_requires=[
+        "mitsuba==3.9.1",
+        "drjit==1.5.0",
+        "numpy>=1.24",
+        "OpenEXR>=3.2",
+    ],
+    extras_require={
+        "test": ["pytest>=7", "hypothesis>=6"],
+        "bench": ["matplotlib>=3.7", "flip-evaluator>=1.2", "tqdm>=4.60"],
+    },
+    entry_points={"console_scripts": ["mi-ellipse=mi_ellipse.cli:main"]},
+)
