@@ -1,5 +1,410 @@
-"""Placeholder: the ellipse_bitmap texture is being written (issues 2, 3)."""
+"""The ``ellipse_bitmap`` texture plugin: Mitsuba's ``bitmap`` plus
+mip-mapped filters driven by the pixel footprint (trilinear, anisotropic, EWA).
+"""
+from __future__ import annotations
+
+import copy
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from mi_ellipse.ellipse import ellipse_axes, logical_not
+from mi_ellipse.filters import WRAP_MODES, Lookups
+from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels
+
+FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
+#: Filters that need ``si.duv_dx`` / ``si.duv_dy`` (integrators check this).
+FOOTPRINT_FILTERS = ("trilinear", "anisotropic", "ewa")
+
+# Defaults of the footprint parameters; see the class docstring for why.
+DEFAULTS = dict(radius=0.5, max_eccentricity=8.0, max_minor_texels=2.0,
+                alpha=2.0, reconstruction=1.0)
+# Legal ranges: (lower bound, lower inclusive?, upper bound).
+RANGES = dict(radius=(0.0, False, 1e4), max_eccentricity=(1.0, True, 1e4),
+              max_minor_texels=(0.0, False, 1e4), alpha=(0.0, False, 1e3),
+              reconstruction=(0.0, True, 1e4))
+
+
+def _choice(props, key, default, legal, name):
+    value = str(props.get(key, default))
+    if value not in legal:
+        options = ", ".join(f'"{v}"' for v in legal[:-1]) + f', or "{legal[-1]}"'
+        raise ValueError(f'{name}: invalid {key} "{value}", must be one of: {options}!')
+    return value
+
+
+def _float(props, key, name, prop_key=None):
+    prop_key = prop_key or key
+    value = props.get(prop_key, DEFAULTS[key])
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: parameter '{prop_key}' must be a number, got {value!r}")
+    lo, inclusive, hi = RANGES[key]
+    ok = math.isfinite(value) and (value >= lo if inclusive else value > lo) and value <= hi
+    if not ok:
+        bound = f"{'>=' if inclusive else '>'} {lo:g} and <= {hi:g}"
+        raise ValueError(f"{name}: parameter '{prop_key}' = {value} is out of range, "
+                         f"it must be finite and {bound}")
+    return value
+
+
+def _to_uv_matrix(props):
+    """3x3 affine uv transform from a 4x4 ``to_uv`` (as bitmap's ``extract``)."""
+    if "to_uv" not in props:
+        return np.eye(3)
+    m4 = np.array(props["to_uv"].matrix, dtype=np.float64)
+    m = np.array([[m4[0, 0], m4[0, 1], m4[0, 3]],
+                  [m4[1, 0], m4[1, 1], m4[1, 3]],
+                  [0.0, 0.0, 1.0]])
+    if not np.all(np.isfinite(m)):
+        raise ValueError("ellipse_bitmap: parameter 'to_uv' contains NaN or infinite values")
+    return m
+
+
+def _define_class():
+    """Build the plugin class for the active variant (a Python plugin class is
+    bound to the variant active when its ``class`` statement runs)."""
+
+    spectral = mi.is_spectral
+    mono = mi.is_monochromatic
+
+    class EllipseBitmap(mi.Texture):
+        r"""
+        Elliptical projection bitmap texture (:monosp:`ellipse_bitmap`)
+        ----------------------------------------------------------------
+
+        .. pluginparameters::
+
+         * - filename
+           - |string|
+           - Filename of the bitmap to be loaded (any format ``mi.Bitmap`` reads).
+         * - bitmap
+           - :monosp:`Bitmap object`
+           - Initialize with a Bitmap object instead of a file (Python only).
+         * - data
+           - |tensor|
+           - Tensor of shape (height, width, 1 or 3) of linear values.
+             |exposed|, |differentiable|
+         * - filter_type
+           - |string|
+           - ``nearest`` and ``bilinear`` are Mitsuba's ``bitmap`` lookups,
+             unfiltered and exact; ``trilinear`` (isotropic mip lookup at the
+             level of the major axis), ``anisotropic`` (equal-weight trilinear
+             taps along the major axis, as GPUs), ``ewa`` (elliptical weighted
+             average, mental ray's elliptical projection filter).
+             The last three need the pixel footprint ``si.duv_dx``/``si.duv_dy``
+             (an integrator such as ``ellipse_path``). (Default: ``ewa``)
+         * - wrap_mode
+           - |string|
+           - ``repeat``, ``mirror`` or ``clamp``, on every pyramid level. (Default: ``repeat``)
+         * - raw
+           - |bool|
+           - Keep the stored values (no sRGB decoding), e.g. for normal maps.
+             (Default: ``false``)
+         * - to_uv
+           - |transform|
+           - Affine transform of the uv parametrisation, applied to ``si.uv``
+             and (its linear part) to ``si.duv_dx``/``si.duv_dy``. |exposed|
+         * - format
+           - |string|
+           - ``auto``, ``variant``, ``float16`` or ``uint8``: the precision
+             Mitsuba's ``bitmap`` would store; texels are rounded to it so that
+             lookups agree with ``bitmap``, then kept as float32. (Default: ``auto``)
+         * - accel
+           - |bool|
+           - Accepted for compatibility with ``bitmap``; lookups are always
+             software gathers from one flat buffer. (Default: ``true``)
+         * - radius
+           - |float|
+           - Radius in pixels of the circle around the sampling location that
+             is projected into texture space. Larger blurs, smaller aliases.
+             (Default: 0.5)
+         * - max_eccentricity
+           - |float|
+           - Largest major/minor ratio; above it the minor radius is enlarged
+             (a coarser level, a bounded cost). Mitsuba 0.6's name
+             ``max_anisotropy`` is accepted too. For ``anisotropic`` it is the
+             largest number of taps. In [1, 1e4]. (Default: 8)
+         * - max_minor_texels
+           - |float|
+           - Pyramid level selection: level 0 unless the minor radius covers
+             more than this many texels there; each level up halves it. The
+             two neighbouring levels are blended. (Default: 2)
+         * - alpha
+           - |float|
+           - Falloff of the truncated Gaussian weight exp(-alpha q) - exp(-alpha),
+             q the normalised squared radius. (Default: 2, as pbrt and Mitsuba 0.6)
+         * - reconstruction
+           - |float|
+           - Isotropic variance (texel^2) added to the footprint ellipse
+             (Heckbert's unified resampling filter, pbrt's "+1"): keeps
+             magnified and thin footprints smooth. 0 is the literal filter.
+             (Default: 1)
+
+        The EWA lookup maps the footprint circle through the screen->texture
+        Jacobian ``[duv_dx duv_dy]`` to an ellipse, clamps its eccentricity,
+        picks the level from the minor radius and averages every texel whose
+        centre is inside the ellipse, visiting per-row spans only. The work per
+        lookup is bounded: at most about
+        pi (2 m + sqrt(rec) + 1) (2 e m + sqrt(rec) + 1) texels per level for
+        ``max_minor_texels`` m and ``max_eccentricity`` e, two levels blended.
+
+        Degenerate cases, on purpose: footprints whose major radius is below
+        one texel are magnified, a bilinear lookup at level 0. A Jacobian with
+        NaN or all zeros (no footprint, e.g. an integrator that does not fill
+        it) also gives the bilinear lookup. An infinite footprint gives the
+        texture's mean (the 1x1 top level), and so does a NaN or infinite uv
+        (where ``bitmap`` returns NaN), so one bad lookup cannot poison a film.
+
+        The pyramid is built at load in linear space with an exact fractional
+        box filter (odd sizes keep every row and column), and rebuilt when
+        ``data`` changes through ``mi.traverse``. In spectral variants each
+        texel is upsampled with Mitsuba's sRGB model before being weighted,
+        as ``bitmap`` does; coarse levels are upsampled from their linear RGB.
+
+        .. tab-set-code::
+
+            .. code-block:: xml
+
+                <texture type="ellipse_bitmap">
+                    <string name="filename" value="checker.png"/>
+                    <string name="filter_type" value="ewa"/>
+                </texture>
+
+            .. code-block:: python
+
+                'type': 'ellipse_bitmap',
+                'filename': 'checker.png',
+                'filter_type': 'ewa'
+        """
+
+        def __init__(self, props):
+            mi.Texture.__init__(self, props)
+            name = "ellipse_bitmap"
+            self.filter_type = _choice(props, "filter_type", "ewa", FILTER_TYPES, name)
+            self.wrap_mode = _choice(props, "wrap_mode", "repeat", WRAP_MODES, name)
+            self.raw = bool(props.get("raw", False))
+            self.accel = bool(props.get("accel", True))
+            if "max_anisotropy" in props and "max_eccentricity" in props:
+                raise ValueError(f"{name}: give 'max_eccentricity' or its alias "
+                                 f"'max_anisotropy', not both")
+            alias = {"max_eccentricity": "max_anisotropy"} if "max_anisotropy" in props else {}
+            self.settings = {k: _float(props, k, name, alias.get(k)) for k in DEFAULTS}
+            self.needs_footprint = self.filter_type in FOOTPRINT_FILTERS
+            texels, self.source = load_texels(props, name)
+            self.to_uv_matrix = _to_uv_matrix(props)
+            self._set_transform(self.to_uv_matrix)
+            self._build(texels)
+
+        # ----------------------------------------------------------- set-up
+        def _set_transform(self, m):
+            self.to_uv = mi.ScalarTransform3f(mi.ScalarMatrix3f(m.tolist()))
+            self._to_uv = mi.Transform3f(self.to_uv)
+
+        def _build(self, texels):
+            self.texels = texels                      # level 0, linear
+            self.channels = texels.shape[2]
+            self.pyramid = Pyramid(texels)
+            self._coefficients = spectral and self.channels == 3 and not self.raw
+            if self._coefficients:
+                self._to_srgb_coefficients(self.pyramid)
+            self._mean = self._compute_mean(texels)
+            self.lookups = Lookups(self.pyramid, self.wrap_mode, None, None)
+            # Tunables as opaque JIT values: changing them does not recompile.
+            s = self.settings
+            if dr.is_jit_v(mi.Float):
+                self._params = tuple(dr.opaque(mi.Float, s[k]) for k in DEFAULTS)
+            else:
+                self._params = tuple(s[k] for k in DEFAULTS)
+
+        def _to_srgb_coefficients(self, pyr):
+            # Mitsuba's spectral bitmap stores sRGB-model coefficients per texel.
+            flat = pyr.flat.reshape(-1, 4)
+            for i in range(flat.shape[0]):
+                c = mi.srgb_model_fetch(mi.ScalarColor3f(*[float(v) for v in flat[i, :3]]))
+                flat[i, :3] = [c[0], c[1], c[2]]
+            pyr.flat = flat.reshape(-1)
+
+        def _compute_mean(self, texels):
+            if self.channels == 1:
+                return float(np.mean(texels, dtype=np.float64))
+            return float(np.mean(texels.reshape(-1, 3).astype(np.float64) @ LUMINANCE))
+
+        # ---------------------------------------------------------- lookups
+        def _lookup(self, si, active, decode, zero):
+            """Filtered value of ``decode(texel)`` at ``si``.
+
+            Returns (value, ellipse or None, level, texels touched)."""
+            lk = copy.copy(self.lookups)
+            lk.decode, lk.zero = decode, zero
+            uv = self._to_uv @ si.uv
+            # NaN/inf uv: the texture's mean (documented), never NaN.
+            finite = dr.isfinite(uv.x) & dr.isfinite(uv.y)
+            uv = dr.select(finite, uv, mi.Point2f(0.5))
+            good = active & finite
+            bad = active & logical_not(finite)
+            ft = self.filter_type
+            e, level, count = None, 0.0, 4
+            if ft == "nearest":
+                value, count = lk.nearest(uv, good), 1
+            elif ft == "bilinear":
+                value = lk.bilinear(uv, good)
+            else:
+                w, h = float(self.pyramid.width), float(self.pyramid.height)
+                r = self._params[0]
+                dx = self._to_uv @ mi.Vector2f(si.duv_dx)
+                dy = self._to_uv @ mi.Vector2f(si.duv_dy)
+                e = ellipse_axes(mi.Vector2f(dx.x * w * r, dx.y * h * r),
+                                 mi.Vector2f(dy.x * w * r, dy.y * h * r))
+                if ft == "ewa":
+                    value, level, count = lk.ewa(uv, e, self._params, good)
+                elif ft == "trilinear":
+                    level = lk.level_of_major(e)
+                    value = lk.trilinear(uv, level, good)
+                else:
+                    value = lk.anisotropic(uv, e, self._params[1], good)
+            value = dr.select(bad, lk.coarsest(bad), value)
+            return value, e, level, count
+
+        def _decode_rgb(self):
+            if self.channels == 1:
+                return (lambda t: t), (lambda: mi.Float(0.0))
+            vec4 = self.lookups.vec4
+            return (lambda t: t), (lambda: vec4(0.0))
+
+        def _value3(self, v):
+            if self.channels == 1:
+                return mi.Color3f(v)
+            return mi.Color3f(v.x, v.y, v.z)
+
+        def eval(self, si, active=True):
+            if self._coefficients:
+                wav = si.wavelengths
+                decode = lambda t: mi.srgb_model_eval(mi.Vector3f(t.x, t.y, t.z), wav)
+                zero = lambda: dr.zeros(mi.UnpolarizedSpectrum)
+                value = self._lookup(si, active, decode, zero)[0]
+                return value
+            value = self._lookup(si, active, *self._decode_rgb())[0]
+            if self.channels == 1:
+                return mi.UnpolarizedSpectrum(value)
+            if mono:
+                return mi.UnpolarizedSpectrum(mi.luminance(self._value3(value)))
+            return self._value3(value)
+
+        def eval_1(self, si, active=True):
+            if self._coefficients:
+                raise RuntimeError(
+                    "eval_1(): the ellipse_bitmap texture was queried for a monochromatic "
+                    "value, but it holds spectral coefficients (raw=false)")
+            value = self._lookup(si, active, *self._decode_rgb())[0]
+            if self.channels == 1:
+                return value
+            return mi.luminance(self._value3(value))
+
+        def eval_3(self, si, active=True):
+            if self.channels != 3:
+                raise RuntimeError(
+                    "eval_3(): the ellipse_bitmap texture was queried for an RGB value, "
+                    "but it is monochromatic")
+            if self._coefficients:
+                raise RuntimeError(
+                    "eval_3(): the ellipse_bitmap texture was queried for an RGB value, "
+                    "but it holds spectral coefficients (raw=false)")
+            return self._value3(self._lookup(si, active, *self._decode_rgb())[0])
+
+        def eval_1_grad(self, si, active=True):
+            # Gradient of the bilinear interpolant at level 0 (as bitmap);
+            # used by bumpmap. Filtered modes use it too (an approximation).
+            if self.filter_type == "nearest":
+                return mi.Vector2f(0.0)
+            lum = (lambda t: t) if self.channels == 1 else (
+                lambda t: mi.luminance(mi.Color3f(t.x, t.y, t.z)))
+            lk = copy.copy(self.lookups)
+            lk.decode, lk.zero = lum, (lambda: mi.Float(0.0))
+            uv = self._to_uv @ si.uv
+            finite = dr.isfinite(uv.x) & dr.isfinite(uv.y)
+            uv = dr.select(finite, uv, mi.Point2f(0.5))
+            w, h = float(self.pyramid.width), float(self.pyramid.height)
+            pos = mi.Point2f(dr.fma(uv.x, w, -0.5), dr.fma(uv.y, h, -0.5))
+            pos_i = mi.Point2i(dr.floor(pos))
+            x0, y0 = mi.Float(pos_i.x), mi.Float(pos_i.y)
+            f = [lk.fetch(x0 + bx, y0 + by, w, h, 0, active & finite)
+                 for bx, by in ((0, 0), (1, 0), (0, 1), (1, 1))]
+            w1 = pos - mi.Point2f(pos_i)
+            w0 = 1.0 - w1
+            gx = dr.fma(w0.y, f[1] - f[0], w1.y * (f[3] - f[2]))
+            gy = dr.fma(w0.x, f[2] - f[0], w1.x * (f[3] - f[1]))
+            m = self.to_uv_matrix
+            return mi.Vector2f(w * (m[0, 0] * gx + m[1, 0] * gy),
+                               h * (m[0, 1] * gx + m[1, 1] * gy))
+
+        def footprint_info(self, si, active=True):
+            """(major radius, minor radius, level, texels touched) of the
+            lookup at ``si``, radii in level-0 texels before clamping."""
+            value, e, level, count = self._lookup(si, active, *self._decode_rgb())
+            if e is None:
+                return mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Float(count)
+            return e.major, e.minor, mi.Float(level), mi.Float(count)
+
+        def mean(self):
+            return mi.Float(self._mean)
+
+        def max(self):
+            return mi.Float(float(np.max(self.texels)))
+
+        def resolution(self):
+            return mi.ScalarVector2i(self.pyramid.width, self.pyramid.height)
+
+        def is_spatially_varying(self):
+            return True
+
+        # ------------------------------------------------------ traversal
+        def traverse(self, callback):
+            callback.put("data", mi.TensorXf(self.texels), mi.ParamFlags.Differentiable)
+            callback.put("to_uv", self.to_uv, mi.ParamFlags.NonDifferentiable)
+
+        def parameters_changed(self, keys=[]):
+            params = mi.traverse(self)
+            if not keys or "to_uv" in keys:
+                t = params["to_uv"]
+                self.to_uv_matrix = np.array(t.matrix, dtype=np.float64)
+                self._set_transform(self.to_uv_matrix)
+            if not keys or "data" in keys:
+                data = np.array(params["data"], dtype=np.float32)
+                if data.ndim != 3 or data.shape[2] not in (1, 3) or min(data.shape[:2]) < 1:
+                    raise ValueError(
+                        f"parameters_changed(): ellipse_bitmap 'data' must have shape "
+                        f"(height, width, 1 or 3), got {tuple(data.shape)}")
+                if not np.all(np.isfinite(data)):
+                    raise ValueError("parameters_changed(): ellipse_bitmap 'data' "
+                                     "contains NaN or infinite values")
+                self._build(data)
+
+        def to_string(self):
+            w, h = self.pyramid.width, self.pyramid.height
+            s = ", ".join(f"{k}={v:g}" for k, v in self.settings.items())
+            return (f"EllipseBitmap[source=\"{self.source}\", resolution={w}x{h}, "
+                    f"channels={self.channels}, filter_type={self.filter_type}, "
+                    f"wrap_mode={self.wrap_mode}, levels={self.pyramid.level_count}, {s}]")
+
+    return EllipseBitmap
+
+
+_classes = {}
 
 
 def register():
-    pass
+    """Register ``ellipse_bitmap`` for the active variant (idempotent)."""
+    variant = mi.variant()
+    if variant not in _classes:
+        _classes[variant] = _define_class()
+    cls = _classes[variant]
+    mi.register_texture("ellipse_bitmap", lambda props: cls(props))
+    return cls
+
+
+if mi.variant() is not None:
+    register()

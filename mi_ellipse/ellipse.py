@@ -1,0 +1,106 @@
+"""Footprint -> ellipse -> clamp -> level: the ellipse maths of the filter.
+
+Everything here works on Mitsuba's active variant types (``mi.Float`` is a
+Python float in ``scalar_*`` variants and a JIT array otherwise), so the same
+code runs per sample in scalar variants and vectorised in JIT ones.
+
+Conventions: the screen->texel Jacobian maps a one-pixel step in x / y to the
+texel-space vectors ``a`` / ``b`` (level-0 texels). The pixel footprint is the
+circle of ``radius`` pixels; its image is the ellipse ``{r (a p_x + b p_y) :
+|p| <= 1}``, i.e. the image of the unit disc under ``M = r [a b]``.
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+
+def logical_not(mask):
+    """``~mask`` that is also right for Python bools (scalar variants), where
+    ``~True == -2`` would be truthy."""
+    return (not mask) if isinstance(mask, bool) else ~mask
+
+
+class Ellipse:
+    """Semi-axes of a footprint ellipse in level-0 texels.
+
+    ``major``/``minor`` are the semi-axis lengths, ``(cos, sin)`` the unit
+    direction of the major axis (the minor one is its 90 degree rotation).
+    ``valid`` is false where the footprint is undefined (NaN in the Jacobian);
+    ``huge`` is true where it is infinite (covers everything).
+    """
+
+    def __init__(self, major, minor, cos, sin, valid, huge):
+        self.major, self.minor, self.cos, self.sin = major, minor, cos, sin
+        self.valid, self.huge = valid, huge
+
+
+def ellipse_axes(a: mi.Vector2f, b: mi.Vector2f) -> Ellipse:
+    """Semi-axes of the image of the unit disc under ``M = [a b]``.
+
+    Computed without forming an ill-conditioned quadratic form's inverse:
+    ``M`` is first scaled by its largest entry (no overflow for 1e30 entries,
+    no underflow for denormals); the major axis and its direction come from
+    ``S = M M^T`` (well conditioned for the *largest* eigenvalue), and the
+    minor axis from ``|det M| / major``, which keeps full relative precision
+    even at eccentricity 1e6 where ``S``'s smaller eigenvalue is rounding
+    noise.
+    """
+    m00, m01, m10, m11 = a.x, b.x, a.y, b.y
+    scale = dr.maximum(dr.maximum(dr.abs(m00), dr.abs(m01)),
+                       dr.maximum(dr.abs(m10), dr.abs(m11)))
+    nan = dr.isnan(m00) | dr.isnan(m01) | dr.isnan(m10) | dr.isnan(m11)
+    not_nan = logical_not(nan)
+    huge = not_nan & dr.isinf(scale)
+    valid = not_nan & logical_not(huge) & (scale > 0)
+    # Scale to max-entry 1; invalid lanes get a harmless unit circle.
+    inv = dr.select(valid, dr.rcp(dr.select(valid, scale, 1.0)), 0.0)
+    m00, m01, m10, m11 = (dr.select(valid, m * inv, d)
+                          for m, d in ((m00, 1.0), (m01, 0.0), (m10, 0.0), (m11, 1.0)))
+
+    # S = M M^T = [[p, q], [q, s]]
+    p = dr.fma(m00, m00, m01 * m01)
+    s = dr.fma(m10, m10, m11 * m11)
+    q = dr.fma(m00, m10, m01 * m11)
+    half_diff = 0.5 * (p - s)
+    root = dr.sqrt(dr.fma(half_diff, half_diff, q * q))
+    major_sq = 0.5 * (p + s) + root
+    major = dr.sqrt(major_sq)
+    det = dr.abs(dr.fms(m00, m11, m01 * m10))
+    minor = dr.select(major > 0, det / dr.select(major > 0, major, 1.0), 0.0)
+    minor = dr.minimum(minor, major)
+
+    # Major direction: angle phi with (cos 2phi, sin 2phi) ~ (half_diff, q).
+    # Half-angle formulas avoid trigonometry; a circle (root = 0) picks x.
+    round_ = root <= 1e-30
+    c2 = dr.select(round_, 1.0, half_diff / dr.select(round_, 1.0, root))
+    cos = dr.sqrt(dr.maximum(0.5 * (1.0 + c2), 0.0))
+    sin = dr.sqrt(dr.maximum(0.5 * (1.0 - c2), 0.0))
+    sin = dr.select(q < 0, -sin, sin)
+    return Ellipse(major * scale, minor * scale, cos, sin, valid, huge)
+
+
+def clamp_eccentricity(e: Ellipse, max_eccentricity) -> Ellipse:
+    """Enlarge the minor radius so that major / minor <= max_eccentricity."""
+    minor = dr.maximum(e.minor, e.major / max_eccentricity)
+    return Ellipse(e.major, minor, e.cos, e.sin, e.valid, e.huge)
+
+
+def level_of(radius_texels, target_texels, level_count: int):
+    """Fractional pyramid level at which ``radius_texels`` (level-0 texels)
+    shrinks to ``target_texels``: each level up halves it. Clamped to
+    [0, level_count - 1]; 0 means the finest level."""
+    ratio = dr.maximum(radius_texels / target_texels, 1.0)
+    return dr.clip(dr.log2(ratio), 0.0, float(level_count - 1))
+
+
+def level_covariance(e: Ellipse, sx, sy, reconstruction):
+    """Covariance ``(sxx, sxy, syy)`` of the clamped ellipse at a level whose
+    texels are ``1/sx`` x ``1/sy`` level-0 texels, plus ``reconstruction``
+    texel^2 of isotropic blur (Heckbert's unified resampling filter)."""
+    ax, ay = e.major * e.cos * sx, e.major * e.sin * sy
+    bx, by = -e.minor * e.sin * sx, e.minor * e.cos * sy
+    sxx = dr.fma(ax, ax, dr.fma(bx, bx, reconstruction))
+    syy = dr.fma(ay, ay, dr.fma(by, by, reconstruction))
+    sxy = dr.fma(ax, ay, bx * by)
+    return sxx, sxy, syy

@@ -1,0 +1,267 @@
+"""Texture lookups on a packed pyramid: nearest, bilinear, trilinear,
+anisotropic and EWA (elliptical weighted average).
+
+:class:`Lookups` owns the Dr.Jit copy of a :class:`~mi_ellipse.pyramid.Pyramid`
+and evaluates lookups for the active Mitsuba variant. ``decode`` turns a
+fetched texel (``mi.Float`` or a 4-wide ``mi.Vector4f``) into the value that is
+averaged: identity for RGB, an sRGB-model spectrum in spectral variants (as
+Mitsuba's ``bitmap`` upsamples each texel before blending).
+
+``nearest`` and ``bilinear`` use exactly the arithmetic of Dr.Jit's
+``Texture`` (the storage of Mitsuba's ``bitmap``): same position rounding,
+same corner order and fused multiply-adds, so they reproduce ``bitmap``.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .ellipse import clamp_eccentricity, level_covariance, level_of, logical_not as _not
+
+WRAP_MODES = ("repeat", "mirror", "clamp")
+
+# Beyond this |uv| a repeat/mirror coordinate is reduced by whole periods
+# first (exact in floating point), so uv * resolution never overflows int32.
+_UV_REDUCE = 1024.0
+
+
+def _is_jit() -> bool:
+    return dr.is_jit_v(mi.Float)
+
+
+class Lookups:
+    def __init__(self, pyramid, wrap_mode: str, decode, zero):
+        self.pyr = pyramid
+        self.wrap_mode = wrap_mode
+        self.decode = decode          # texel -> value to average
+        self.zero = zero              # () -> zero of the decoded type
+        self.channels = pyramid.channels
+        self.level_count = pyramid.level_count
+        self.w0, self.h0 = pyramid.sizes[0]
+        # One RGBA texel is one 4-wide packet gather.
+        self.vec4 = mi.Vector4f if _is_jit() else dr.scalar.Array4f
+        self.texel_type = mi.Float if self.channels == 1 else self.vec4
+        if _is_jit():
+            self.buf = mi.Float(pyramid.flat)
+        else:
+            # Scalar variants: plain indexing (Dr.Jit has no scalar gather).
+            self.buf = pyramid.flat.reshape(-1, self.channels_of(pyramid))
+        # Per-level tables, gathered per lane when the level varies.
+        self.widths = [w for w, _ in pyramid.sizes]
+        self.heights = [h for _, h in pyramid.sizes]
+        self.offsets = [int(o) for o in pyramid.offsets]
+        if _is_jit():
+            self.widths_f = mi.Float(self.widths)
+            self.heights_f = mi.Float(self.heights)
+            self.offsets_u = mi.UInt32(self.offsets)
+
+    @staticmethod
+    def channels_of(pyramid):
+        return pyramid.channels
+
+    # ------------------------------------------------------------------ utils
+    def level_table(self, level):
+        """(width, height, offset) of ``level``: Python numbers for a
+        constant level, per-lane arrays for a per-lane ``mi.UInt32`` level."""
+        if isinstance(level, int):
+            return float(self.widths[level]), float(self.heights[level]), self.offsets[level]
+        if _is_jit():
+            return (dr.gather(mi.Float, self.widths_f, level),
+                    dr.gather(mi.Float, self.heights_f, level),
+                    dr.gather(mi.UInt32, self.offsets_u, level))
+        lv = int(level)
+        return float(self.widths[lv]), float(self.heights[lv]), self.offsets[lv]
+
+    def wrap(self, x, n):
+        """Wrap integer-valued float coordinates ``x`` into [0, n) (floats).
+
+        A float Euclidean modulo: exact for |x| < 2^22 (texel centres are
+        half-way between multiples of n), no per-lane integer division."""
+        if self.wrap_mode == "clamp":
+            return dr.clip(x, 0.0, n - 1.0)
+        q = dr.floor((x + 0.5) / n)
+        r = dr.fma(-q, n, x)
+        if self.wrap_mode == "mirror":
+            odd = dr.fma(-2.0, dr.floor(q * 0.5), q) > 0.5
+            r = dr.select(odd, n - 1.0 - r, r)
+        return dr.clip(r, 0.0, n - 1.0)
+
+    def fetch(self, x, y, width, height, offset, active):
+        """Decoded texel at integer-valued float coordinates (x, y)."""
+        xi = mi.UInt32(self.wrap(x, width))
+        yi = mi.UInt32(self.wrap(y, height))
+        idx = offset + yi * mi.UInt32(width) + xi
+        if _is_jit():
+            return self.decode(dr.gather(self.texel_type, self.buf, idx, active))
+        row = self.buf[int(idx)] if active else np.zeros(self.channels, np.float32)
+        texel = float(row[0]) if self.channels == 1 else self.vec4(*[float(v) for v in row])
+        return self.decode(texel)
+
+    def reduce_uv(self, uv):
+        if self.wrap_mode == "clamp":
+            return dr.clip(uv, -_UV_REDUCE, _UV_REDUCE)
+        period = 1.0 if self.wrap_mode == "repeat" else 2.0
+        far = dr.abs(uv) > _UV_REDUCE
+        reduced = dr.fma(-period, dr.floor(uv / period), uv)
+        return dr.select(far, reduced, uv)
+
+    # ------------------------------------------------- bitmap-exact filters
+    def nearest(self, uv, active, level=0):
+        width, height, offset = self.level_table(level)
+        uv = self.reduce_uv(uv)
+        pos = mi.Point2f(uv.x * width, uv.y * height)
+        pos_i = mi.Point2i(dr.floor(pos))
+        return self.fetch(mi.Float(pos_i.x), mi.Float(pos_i.y), width, height, offset, active)
+
+    def bilinear(self, uv, active, level=0):
+        width, height, offset = self.level_table(level)
+        uv = self.reduce_uv(uv)
+        pos = mi.Point2f(dr.fma(uv.x, width, -0.5), dr.fma(uv.y, height, -0.5))
+        pos_i = mi.Point2i(dr.floor(pos))
+        w1 = pos - mi.Point2f(pos_i)
+        w0 = 1.0 - w1
+        x0, y0 = mi.Float(pos_i.x), mi.Float(pos_i.y)
+        out = self.zero()
+        # Corner order and fused accumulation as Dr.Jit's Texture::eval.
+        for bx, by in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            weight = (1.0 * (w1.x if bx else w0.x)) * (w1.y if by else w0.y)
+            texel = self.fetch(x0 + bx, y0 + by, width, height, offset, active)
+            out = dr.fma(texel, weight, out)
+        return out
+
+    # ------------------------------------------------------- mip filters
+    def level_of_major(self, e):
+        """Trilinear's level: where the major *diameter* is one texel (GPUs)."""
+        return level_of(2.0 * e.major, 1.0, self.level_count)
+
+    def trilinear(self, uv, lvl, active):
+        """Bilinear lookups at the two levels around fractional ``lvl``."""
+        l0 = dr.floor(lvl)
+        t = lvl - l0
+        l0u = mi.UInt32(l0)
+        l1u = dr.minimum(l0u + 1, self.level_count - 1)
+        v0 = self.bilinear(uv, active, l0u)
+        v1 = self.bilinear(uv, active & (t > 0), l1u)
+        return dr.lerp(v0, v1, t)
+
+    def anisotropic(self, uv, e, max_eccentricity, active):
+        """Equal-weight trilinear taps along the major axis (the GPU scheme).
+
+        The level is where the clamped minor *diameter* is one texel; the
+        number of taps is major/minor (at most ``max_eccentricity``) spread
+        evenly over the major axis."""
+        e = clamp_eccentricity(e, max_eccentricity)
+        lvl = level_of(2.0 * e.minor, 1.0, self.level_count)
+        taps = dr.clip(dr.ceil(e.major / e.minor - 1e-3), 1.0, max_eccentricity)
+        axis = mi.Vector2f(e.major * e.cos / self.w0, e.major * e.sin / self.h0)
+
+        def body(k, acc):
+            t = 2.0 * (k + 0.5) / taps - 1.0
+            acc = acc + self.trilinear(uv + axis * t, lvl, active)
+            return k + 1.0, acc
+
+        k, acc = dr.while_loop(
+            state=(mi.Float(0.0), self.zero()),
+            cond=lambda k, acc: active & (k < taps),
+            body=body, labels=("k", "acc"), label="anisotropic_taps")
+        return acc / taps
+
+    def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
+        """Truncated-Gaussian average of the texels of level ``lvl`` whose
+        centres lie inside the (clamped) ellipse ``e``, visiting per-row spans
+        only. Returns (weighted sum, weight sum, texels visited)."""
+        width, height, offset = self.level_table(lvl)
+        sxx, sxy, syy = level_covariance(e, width / self.w0, height / self.h0,
+                                         reconstruction)
+        det = dr.maximum(dr.fms(sxx, syy, sxy * sxy), 1e-20)
+        inv_det = dr.rcp(det)
+        qa, qb, qc = syy * inv_det, -2.0 * sxy * inv_det, sxx * inv_det
+        inv_syy = dr.rcp(syy)
+        cx = dr.fma(uv.x, width, -0.5)
+        cy = dr.fma(uv.y, height, -0.5)
+        ey = dr.sqrt(syy)
+        w_edge = dr.exp(-alpha)
+
+        def span(y):
+            # x range of row y inside the ellipse: solve q(dx, dy) = 1.
+            dy = y - cy
+            half = dr.sqrt(dr.maximum(det * (syy - dy * dy), 0.0)) * inv_syy
+            xc = dr.fma(sxy * inv_syy, dy, cx)
+            return dr.ceil(xc - half), dr.floor(xc + half)
+
+        y_start = dr.ceil(cy - ey)
+        y_end = dr.floor(cy + ey)
+        x_start, x_end = span(y_start)
+
+        def body(x, x_end, y, acc, wsum, count):
+            inside = x <= x_end
+            dx, dy = x - cx, y - cy
+            q = dr.fma(qa * dx, dx, dr.fma(qb * dx, dy, qc * dy * dy))
+            w = dr.select(inside & (q < 1.0), dr.exp(-alpha * q) - w_edge, 0.0)
+            texel = self.fetch(x, y, width, height, offset, active & (w > 0))
+            acc = dr.fma(texel, w, acc)
+            wsum = wsum + w
+            count = count + dr.select(inside, 1, 0)
+            # Advance along the row, or to the next row's span.
+            x = x + 1.0
+            next_row = x > x_end
+            y = dr.select(next_row, y + 1.0, y)
+            xs, xe = span(y)
+            x = dr.select(next_row, xs, x)
+            x_end = dr.select(next_row, xe, x_end)
+            return x, x_end, y, acc, wsum, count
+
+        state = dr.while_loop(
+            state=(x_start, x_end, y_start, self.zero(), mi.Float(0.0), mi.UInt32(0)),
+            cond=lambda x, x_end, y, acc, wsum, count: active & (y <= y_end),
+            body=body, labels=("x", "x_end", "y", "acc", "wsum", "count"),
+            label="ewa_texels")
+        _, _, _, acc, wsum, count = state
+        return acc, wsum, count
+
+    def coarsest(self, active):
+        """The single texel of the 1x1 top level: the texture's mean."""
+        return self.fetch(mi.Float(0.0), mi.Float(0.0), 1.0, 1.0,
+                          self.offsets[-1], active)
+
+    def ewa(self, uv, e, params, active):
+        """Elliptical weighted average between the two levels around the one
+        where the clamped minor radius covers ``max_minor_texels``.
+
+        Returns (value, level, texels touched)."""
+        radius, max_ecc, max_minor, alpha, recon = params
+        e = clamp_eccentricity(e, max_ecc)
+        lvl = level_of(e.minor, max_minor, self.level_count)
+        l0 = dr.floor(lvl)
+        t = lvl - l0
+        top = self.level_count - 1
+        # Magnification (footprint below a texel) or an undefined footprint
+        # (NaN/zero Jacobian): bilinear at level 0. Infinite: the mean.
+        magnify = active & _not(e.huge) & (_not(e.valid) | (e.major < 1.0))
+        at_top = active & _not(magnify) & (e.huge | (l0 >= top))
+        run = active & _not(magnify) & _not(at_top)
+
+        l0u = mi.UInt32(dr.minimum(l0, top))
+        l1u = dr.minimum(l0u + 1, top)
+        acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
+        run1 = run & (t > 0)
+        acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
+
+        # An ellipse that catches no texel centre (possible only with
+        # reconstruction = 0 and a tiny minor radius) falls back to bilinear.
+        empty0 = run & (wsum0 <= 0)
+        empty1 = run1 & (wsum1 <= 0)
+        v0 = dr.select(empty0, self.bilinear(uv, empty0, l0u),
+                       acc0 / dr.select(wsum0 > 0, wsum0, 1.0))
+        v1 = dr.select(empty1, self.bilinear(uv, empty1, l1u),
+                       acc1 / dr.select(wsum1 > 0, wsum1, 1.0))
+        value = dr.lerp(v0, v1, dr.select(run1, t, 0.0))
+
+        value = dr.select(magnify, self.bilinear(uv, magnify), value)
+        value = dr.select(at_top, self.coarsest(at_top), value)
+        level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
+        count = dr.select(run, n0 + n1, dr.select(magnify, 4, 1))
+        return value, level, count

@@ -1,0 +1,216 @@
+"""Texel loading and the mip pyramid.
+
+Data flows one way: an image (file, ``mi.Bitmap`` or tensor) is decoded to
+linear float texels exactly as Mitsuba's ``bitmap`` would see them, then
+reduced into a pyramid of levels that all cover the same uv square [0, 1]^2,
+and finally packed into one flat buffer (RGB padded to RGBA so that a texel is
+one 4-wide packet gather) with a per-level offset table.
+
+Why a fractional box filter: for a level of odd size ``n`` the next level has
+``ceil(n / 2)`` texels, each covering ``n / ceil(n / 2)`` finer texels, so the
+levels keep covering exactly [0, 1] (texel ``i`` of a ``w``-wide level is
+centred at ``(i + 1/2) / w`` on every level) and no row or column is dropped or
+duplicated. Each coarse texel is the area-weighted average of the finer texels
+it covers, so the mean is preserved level to level; no wrap mode is involved
+because the coverage never leaves the image.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+FORMATS = ("auto", "variant", "float16", "uint8")
+
+#: Rec. 709 luminance weights, as Mitsuba's ``luminance()``.
+LUMINANCE = np.array([0.212671, 0.715160, 0.072169], dtype=np.float64)
+
+
+def srgb_to_linear(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    return np.where(x <= 0.0031308, x * 12.92, 1.055 * np.maximum(x, 0) ** (1 / 2.4) - 0.055)
+
+
+def load_texels(props, name: str = "ellipse_bitmap"):
+    """Read ``filename`` / ``bitmap`` / ``data`` from plugin properties.
+
+    Returns ``(texels, source)``: a float32 array of shape (H, W, C), C in
+    {1, 3}, in linear space unless ``raw``, and a short description of the
+    source. Raises ``ValueError`` naming the parameter on bad input.
+    """
+    import mitsuba as mi
+
+    raw = bool(props.get("raw", False))
+    fmt = str(props.get("format", "auto"))
+    if fmt not in FORMATS:
+        raise ValueError(
+            f'{name}: invalid format "{fmt}", must be one of: "auto", "variant", '
+            f'"float16", or "uint8"!')
+
+    sources = [k for k in ("filename", "bitmap", "data") if k in props]
+    if len(sources) != 1:
+        raise ValueError(
+            f"{name}: exactly one of the parameters 'filename', 'bitmap' or 'data' "
+            f"must be given (got {sources or 'none'})")
+    source = sources[0]
+    stored_bits = 32  # What Mitsuba's bitmap would keep per channel (auto).
+
+    if source == "data":
+        try:
+            data = np.array(props["data"].numpy(), dtype=np.float32)
+        except Exception as e:  # pragma: no cover - depends on the tensor type
+            raise ValueError(f"{name}: parameter 'data' must be a tensor: {e}") from e
+        if data.ndim == 2:
+            data = data[:, :, None]
+        if data.ndim != 3 or data.shape[2] not in (1, 3):
+            raise ValueError(
+                f"{name}: parameter 'data' must be a tensor of shape (height, width, C) "
+                f"with C = 1 or 3 channels, got shape {tuple(data.shape)}")
+        texels = data  # Tensors are taken as linear values, as bitmap does.
+        desc = f"tensor {data.shape[1]}x{data.shape[0]}"
+    else:
+        if source == "filename":
+            fname = str(props["filename"])
+            resolved = str(mi.file_resolver().resolve(fname))
+            if not os.path.isfile(resolved):
+                raise ValueError(f"{name}: parameter 'filename': file \"{fname}\" not found")
+            try:
+                bitmap = mi.Bitmap(resolved)
+            except Exception as e:
+                raise ValueError(
+                    f"{name}: parameter 'filename': could not read \"{fname}\": {e}") from e
+            desc = os.path.basename(fname)
+        else:
+            bitmap = props["bitmap"]
+            if not isinstance(bitmap, mi.Bitmap):
+                raise ValueError(f"{name}: parameter 'bitmap' must be a mitsuba.Bitmap")
+            desc = "bitmap"
+        texels, stored_bits = _decode_bitmap(bitmap, raw, name)
+
+    if texels.shape[0] < 1 or texels.shape[1] < 1:
+        raise ValueError(
+            f"{name}: the texture must be at least 1x1 texels, got "
+            f"{texels.shape[1]}x{texels.shape[0]}")
+    if not np.all(np.isfinite(texels)):
+        bad = int(np.count_nonzero(~np.isfinite(texels)))
+        raise ValueError(
+            f"{name}: the texture '{desc}' contains {bad} NaN or infinite values; "
+            f"texels must be finite (replace them, e.g. with numpy.nan_to_num)")
+
+    # Reproduce the precision Mitsuba's bitmap stores, so lookups match it.
+    if fmt == "float16" or (fmt == "auto" and stored_bits == 16):
+        texels = texels.astype(np.float16).astype(np.float32)
+    elif fmt == "uint8" and stored_bits != 8:
+        q = texels if raw else linear_to_srgb(np.clip(texels, 0, 1))
+        q = np.floor(np.clip(q, 0, 1) * 255 + 0.5) / 255
+        texels = (q if raw else srgb_to_linear(q)).astype(np.float32)
+    return np.ascontiguousarray(texels, dtype=np.float32), desc
+
+
+def _decode_bitmap(bitmap, raw: bool, name: str):
+    """Convert a ``mi.Bitmap`` to linear float32 Y or RGB texels."""
+    import mitsuba as mi
+
+    PF = mi.Bitmap.PixelFormat
+    pf = bitmap.pixel_format()
+    if pf in (PF.Y, PF.YA):
+        target = PF.Y
+    elif pf in (PF.RGB, PF.RGBA, PF.XYZ, PF.XYZA):
+        target = PF.RGB
+    else:
+        raise ValueError(
+            f"{name}: the image has pixel format {pf}; supported are Y[A], RGB[A] "
+            f"and XYZ[A]")
+    stored_bits = {mi.Struct.Type.UInt8: 8, mi.Struct.Type.Float16: 16}.get(
+        bitmap.component_format(), 32)
+    if raw:
+        # Keep the stored values as they are (e.g. normal maps).
+        bitmap.set_srgb_gamma(False)
+    converted = bitmap.convert(target, mi.Struct.Type.Float32, False)
+    texels = np.array(converted, dtype=np.float32, copy=True)
+    if texels.ndim == 2:
+        texels = texels[:, :, None]
+    return texels, stored_bits
+
+
+def level_sizes(width: int, height: int):
+    """Sizes (w, h) of all levels, from (width, height) down to 1x1."""
+    sizes = [(width, height)]
+    while sizes[-1] != (1, 1):
+        w, h = sizes[-1]
+        sizes.append(((w + 1) // 2, (h + 1) // 2))
+    return sizes
+
+
+def _box_matrix(n_fine: int, n_coarse: int) -> np.ndarray:
+    """(n_coarse, n_fine) matrix of a fractional box filter: row i averages the
+    finer texels covered by [i, i+1) * n_fine / n_coarse, weighted by overlap."""
+    scale = n_fine / n_coarse
+    m = np.zeros((n_coarse, n_fine), dtype=np.float64)
+    for i in range(n_coarse):
+        lo, hi = i * scale, (i + 1) * scale
+        for j in range(int(math.floor(lo)), min(n_fine, int(math.ceil(hi)))):
+            m[i, j] = (min(hi, j + 1) - max(lo, j)) / scale
+    return m
+
+
+def downsample(level: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Reduce a (H, W, C) level to (h, w, C) with the fractional box filter."""
+    H, W, _ = level.shape
+    x = level.astype(np.float64)
+    if W != w:
+        x = np.einsum("ij,hjc->hic", _box_matrix(W, w), x)
+    if H != h:
+        x = np.einsum("ij,jwc->iwc", _box_matrix(H, h), x)
+    return x
+
+
+def build_levels(texels: np.ndarray):
+    """All pyramid levels of ``texels`` (H, W, C), level 0 unchanged."""
+    H, W, _ = texels.shape
+    levels = [texels.astype(np.float32)]
+    current = texels.astype(np.float64)
+    for w, h in level_sizes(W, H)[1:]:
+        current = downsample(current, w, h)
+        levels.append(current.astype(np.float32))
+    return levels
+
+
+class Pyramid:
+    """Pyramid levels packed into one flat buffer for fast gathers.
+
+    ``channels`` is the stored texel width (1, or 4 for RGB padded to RGBA,
+    so one texel is one aligned 4-wide packet). ``offsets[l]`` is the index
+    of level ``l``'s first texel (in texels, not floats).
+    """
+
+    def __init__(self, texels: np.ndarray):
+        self.height, self.width, self.source_channels = texels.shape
+        self.levels = build_levels(texels)
+        self.sizes = [(lv.shape[1], lv.shape[0]) for lv in self.levels]
+        self.channels = 1 if self.source_channels == 1 else 4
+        counts = [w * h for w, h in self.sizes]
+        self.offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        flat = np.zeros((sum(counts), self.channels), dtype=np.float32)
+        for lv, off in zip(self.levels, self.offsets):
+            n = lv.shape[0] * lv.shape[1]
+            flat[off:off + n, :self.source_channels] = lv.reshape(n, -1)
+        self.flat = flat.reshape(-1)
+
+    @property
+    def level_count(self) -> int:
+        return len(self.levels)
+
+    @property
+    def nbytes(self) -> int:
+        return self.flat.nbytes
+
+    def mean(self) -> np.ndarray:
+        """Mean texel (the 1x1 top level), per source channel."""
+        return self.levels[-1].reshape(-1).astype(np.float64)
