@@ -66,7 +66,7 @@ def ellipse_axes(a: mi.Vector2f, b: mi.Vector2f) -> Ellipse:
     root = dr.sqrt(dr.fma(half_diff, half_diff, q * q))
     major_sq = 0.5 * (p + s) + root
     major = dr.sqrt(major_sq)
-    det = dr.abs(dr.fms(m00, m11, m01 * m10))
+    det = dr.abs(dr.fma(m00, m11, -(m01 * m10)))
     minor = dr.select(major > 0, det / dr.select(major > 0, major, 1.0), 0.0)
     minor = dr.minimum(minor, major)
 

@@ -176,7 +176,7 @@ class Lookups:
         width, height, offset = self.level_table(lvl)
         sxx, sxy, syy = level_covariance(e, width / self.w0, height / self.h0,
                                          reconstruction)
-        det = dr.maximum(dr.fms(sxx, syy, sxy * sxy), 1e-20)
+        det = dr.maximum(dr.fma(sxx, syy, -(sxy * sxy)), 1e-20)
         inv_det = dr.rcp(det)
         qa, qb, qc = syy * inv_det, -2.0 * sxy * inv_det, sxx * inv_det
         inv_syy = dr.rcp(syy)
@@ -195,6 +195,10 @@ class Lookups:
         y_start = dr.ceil(cy - ey)
         y_end = dr.floor(cy + ey)
         x_start, x_end = span(y_start)
+        # Average differences to the texel nearest the centre: a constant
+        # texture then gives exactly its value (sum(w c) / sum(w) would be
+        # off by rounding), and HDR values keep their precision.
+        ref = self.fetch(dr.round(cx), dr.round(cy), width, height, offset, active)
 
         def body(x, x_end, y, acc, wsum, count):
             inside = x <= x_end
@@ -202,7 +206,7 @@ class Lookups:
             q = dr.fma(qa * dx, dx, dr.fma(qb * dx, dy, qc * dy * dy))
             w = dr.select(inside & (q < 1.0), dr.exp(-alpha * q) - w_edge, 0.0)
             texel = self.fetch(x, y, width, height, offset, active & (w > 0))
-            acc = dr.fma(texel, w, acc)
+            acc = dr.fma(texel - ref, w, acc)
             wsum = wsum + w
             count = count + dr.select(inside, 1, 0)
             # Advance along the row, or to the next row's span.
@@ -220,7 +224,7 @@ class Lookups:
             body=body, labels=("x", "x_end", "y", "acc", "wsum", "count"),
             label="ewa_texels")
         _, _, _, acc, wsum, count = state
-        return acc, wsum, count
+        return ref, acc, wsum, count
 
     def coarsest(self, active):
         """The single texel of the 1x1 top level: the texture's mean."""
@@ -246,18 +250,18 @@ class Lookups:
 
         l0u = mi.UInt32(dr.minimum(l0, top))
         l1u = dr.minimum(l0u + 1, top)
-        acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
+        ref0, acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
         run1 = run & (t > 0)
-        acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
+        ref1, acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
 
         # An ellipse that catches no texel centre (possible only with
         # reconstruction = 0 and a tiny minor radius) falls back to bilinear.
         empty0 = run & (wsum0 <= 0)
         empty1 = run1 & (wsum1 <= 0)
         v0 = dr.select(empty0, self.bilinear(uv, empty0, l0u),
-                       acc0 / dr.select(wsum0 > 0, wsum0, 1.0))
+                       ref0 + acc0 / dr.select(wsum0 > 0, wsum0, 1.0))
         v1 = dr.select(empty1, self.bilinear(uv, empty1, l1u),
-                       acc1 / dr.select(wsum1 > 0, wsum1, 1.0))
+                       ref1 + acc1 / dr.select(wsum1 > 0, wsum1, 1.0))
         value = dr.lerp(v0, v1, dr.select(run1, t, 0.0))
 
         value = dr.select(magnify, self.bilinear(uv, magnify), value)

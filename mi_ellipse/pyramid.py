@@ -190,9 +190,18 @@ class Pyramid:
     of level ``l``'s first texel (in texels, not floats).
     """
 
-    def __init__(self, texels: np.ndarray):
+    def __init__(self, texels: np.ndarray, levels=None):
+        """Build the pyramid of ``texels``, or take ready-made ``levels``
+        (level 0 first, sizes as :func:`level_sizes`), e.g. from a file."""
         self.height, self.width, self.source_channels = texels.shape
-        self.levels = build_levels(texels)
+        if levels is None:
+            levels = build_levels(texels)
+        expected = level_sizes(self.width, self.height)
+        got = [(lv.shape[1], lv.shape[0]) for lv in levels]
+        if got != expected or any(lv.shape[2] != self.source_channels for lv in levels):
+            raise ValueError(f"Pyramid: levels must have sizes {expected} and "
+                             f"{self.source_channels} channels, got {got}")
+        self.levels = [np.asarray(lv, dtype=np.float32) for lv in levels]
         self.sizes = [(lv.shape[1], lv.shape[0]) for lv in self.levels]
         self.channels = 1 if self.source_channels == 1 else 4
         counts = [w * h for w, h in self.sizes]

@@ -204,10 +204,10 @@ def _define_class():
             self.to_uv = mi.ScalarTransform3f(mi.ScalarMatrix3f(m.tolist()))
             self._to_uv = mi.Transform3f(self.to_uv)
 
-        def _build(self, texels):
+        def _build(self, texels, levels=None):
             self.texels = texels                      # level 0, linear
             self.channels = texels.shape[2]
-            self.pyramid = Pyramid(texels)
+            self.pyramid = Pyramid(texels, levels)
             self._coefficients = spectral and self.channels == 3 and not self.raw
             if self._coefficients:
                 self._to_srgb_coefficients(self.pyramid)
@@ -232,6 +232,13 @@ def _define_class():
             if self.channels == 1:
                 return float(np.mean(texels, dtype=np.float64))
             return float(np.mean(texels.reshape(-1, 3).astype(np.float64) @ LUMINANCE))
+
+        def set_levels(self, levels):
+            """Use ready-made pyramid ``levels`` (list of (h, w, C) arrays,
+            level 0 first, sizes halving with rounding up down to 1x1)."""
+            levels = [np.asarray(lv, np.float32).reshape(lv.shape[0], lv.shape[1], -1)
+                      for lv in levels]
+            self._build(levels[0], levels)
 
         # ---------------------------------------------------------- lookups
         def _lookup(self, si, active, decode, zero):
