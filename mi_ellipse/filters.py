@@ -28,6 +28,11 @@ WRAP_MODES = ("repeat", "mirror", "clamp")
 _UV_REDUCE = 1024.0
 
 
+def blend(a, b, t):
+    """a + t (b - a): exactly a when a == b (dr.lerp is not)."""
+    return dr.fma(b - a, t, a)
+
+
 def _is_jit() -> bool:
     return dr.is_jit_v(mi.Float)
 
@@ -124,13 +129,17 @@ class Lookups:
         w1 = pos - mi.Point2f(pos_i)
         w0 = 1.0 - w1
         x0, y0 = mi.Float(pos_i.x), mi.Float(pos_i.y)
+        # Corner order and weights as Dr.Jit's Texture::eval, but blended as
+        # differences to the first corner: a constant texture then comes out
+        # exactly constant (bitmap's sum(w c) is off by rounding; the two
+        # agree to a few ulp).
+        ref = self.fetch(x0, y0, width, height, offset, active)
         out = self.zero()
-        # Corner order and fused accumulation as Dr.Jit's Texture::eval.
-        for bx, by in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        for bx, by in ((1, 0), (0, 1), (1, 1)):
             weight = (1.0 * (w1.x if bx else w0.x)) * (w1.y if by else w0.y)
             texel = self.fetch(x0 + bx, y0 + by, width, height, offset, active)
-            out = dr.fma(texel, weight, out)
-        return out
+            out = dr.fma(texel - ref, weight, out)
+        return ref + out
 
     # ------------------------------------------------------- mip filters
     def level_of_major(self, e):
@@ -145,29 +154,34 @@ class Lookups:
         l1u = dr.minimum(l0u + 1, self.level_count - 1)
         v0 = self.bilinear(uv, active, l0u)
         v1 = self.bilinear(uv, active & (t > 0), l1u)
-        return dr.lerp(v0, v1, t)
+        return blend(v0, v1, t)
 
     def anisotropic(self, uv, e, max_eccentricity, active):
         """Equal-weight trilinear taps along the major axis (the GPU scheme).
 
         The level is where the clamped minor *diameter* is one texel; the
         number of taps is major/minor (at most ``max_eccentricity``) spread
-        evenly over the major axis."""
+        evenly over the major axis. Returns (value, number of taps)."""
         e = clamp_eccentricity(e, max_eccentricity)
         lvl = level_of(2.0 * e.minor, 1.0, self.level_count)
         taps = dr.clip(dr.ceil(e.major / e.minor - 1e-3), 1.0, max_eccentricity)
         axis = mi.Vector2f(e.major * e.cos / self.w0, e.major * e.sin / self.h0)
 
+        def tap(k, mask):
+            return self.trilinear(uv + axis * (2.0 * (k + 0.5) / taps - 1.0), lvl, mask)
+
+        # Average as differences to the first tap (exact for constants).
+        ref = tap(0.0, active)
+
         def body(k, acc):
-            t = 2.0 * (k + 0.5) / taps - 1.0
-            acc = acc + self.trilinear(uv + axis * t, lvl, active)
+            acc = acc + (tap(k, active) - ref)
             return k + 1.0, acc
 
         k, acc = dr.while_loop(
-            state=(mi.Float(0.0), self.zero()),
+            state=(mi.Float(1.0), self.zero()),
             cond=lambda k, acc: active & (k < taps),
             body=body, labels=("k", "acc"), label="anisotropic_taps")
-        return acc / taps
+        return ref + acc / taps, taps
 
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
@@ -262,7 +276,7 @@ class Lookups:
                        ref0 + acc0 / dr.select(wsum0 > 0, wsum0, 1.0))
         v1 = dr.select(empty1, self.bilinear(uv, empty1, l1u),
                        ref1 + acc1 / dr.select(wsum1 > 0, wsum1, 1.0))
-        value = dr.lerp(v0, v1, dr.select(run1, t, 0.0))
+        value = blend(v0, v1, dr.select(run1, t, 0.0))
 
         value = dr.select(magnify, self.bilinear(uv, magnify), value)
         value = dr.select(at_top, self.coarsest(at_top), value)

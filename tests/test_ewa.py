@@ -1,0 +1,239 @@
+"""The elliptical filter (issue 3) against independent oracles: a brute-force
+numpy convolution, a level-colour pyramid, and invariances."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from lookup_utils import evaluate, footprint_info
+
+H, W = 37, 53  # odd, non-power-of-two
+
+
+def brute_force(data, uv, jac, wrap, alpha=2.0, reconstruction=1.0, radius=0.5):
+    """EWA at level 0 written plainly: every texel of a generous box, the
+    truncated Gaussian of q = d^T S^-1 d with S = M M^T + rec I, where M maps
+    the pixel circle (radius) to texels; texel (i, j) centred at uv
+    ((i + 1/2) / W, (j + 1/2) / H)."""
+    h, w, c = data.shape
+    M = radius * np.array([[jac[0] * w, jac[2] * w], [jac[1] * h, jac[3] * h]])
+    S = M @ M.T + reconstruction * np.eye(2)
+    S_inv = np.linalg.inv(S)
+    centre = np.array([uv[0] * w - 0.5, uv[1] * h - 0.5])
+    ext = np.sqrt(np.diag(S)) + 2
+    xs = np.arange(int(centre[0] - ext[0]), int(centre[0] + ext[0]) + 2)
+    ys = np.arange(int(centre[1] - ext[1]), int(centre[1] + ext[1]) + 2)
+    X, Y = np.meshgrid(xs, ys)
+    d = np.stack([X - centre[0], Y - centre[1]], -1)
+    q = np.einsum("...i,ij,...j->...", d, S_inv, d)
+    wgt = np.where(q < 1, np.exp(-alpha * q) - np.exp(-alpha), 0.0)
+
+    def wrap_index(i, n):
+        if wrap == "repeat":
+            return np.mod(i, n)
+        if wrap == "clamp":
+            return np.clip(i, 0, n - 1)
+        i = np.mod(i, 2 * n)
+        return np.where(i < n, i, 2 * n - 1 - i)
+
+    texels = data[wrap_index(Y, h), wrap_index(X, w)]
+    return (wgt[..., None] * texels).sum((0, 1)) / wgt.sum()
+
+
+def random_footprints(rng, n, min_minor=1.0, max_major=30.0, radius=0.5):
+    """Random (uv, J) whose ellipse (level-0 texels) has minor >= min_minor."""
+    uv, jac = [], []
+    while len(uv) < n:
+        J = rng.normal(0, 1, 4) * np.exp(rng.uniform(np.log(0.03), np.log(0.5)))
+        M = radius * np.array([[J[0] * W, J[2] * W], [J[1] * H, J[3] * H]])
+        s = np.linalg.svd(M, compute_uv=False)
+        if s[1] >= min_minor and s[0] <= max_major:
+            uv.append(rng.uniform(-1.5, 2.5, 2))
+            jac.append(J)
+    return np.array(uv), np.array(jac)
+
+
+@pytest.mark.parametrize("wrap_mode", ["repeat", "mirror", "clamp"])
+@pytest.mark.parametrize("reconstruction", [0.0, 1.0])
+def test01_matches_brute_force_convolution(variants_rgb, wrap_mode, reconstruction):
+    """No clamping, no coarser level: agreement <= 1e-4 on >= 500 lookups
+    (llvm; 120 in scalar_rgb, where Python runs per texel)."""
+    rng = np.random.default_rng(11)
+    data = rng.random((H, W, 3)).astype(np.float32)
+    n = 500 if dr.is_jit_v(mi.Float) else 120
+    uv, jac = random_footprints(rng, n)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data),
+                        "wrap_mode": wrap_mode, "max_eccentricity": 1e4,
+                        "max_minor_texels": 1e4, "reconstruction": reconstruction})
+    got = evaluate(tex, uv, jac)
+    ref = np.array([brute_force(data, u, j, wrap_mode, reconstruction=reconstruction)
+                    for u, j in zip(uv, jac)])
+    assert np.max(np.abs(got - ref)) <= 1e-4
+    # The same lookups through eval_3 and eval_1 are filtered identically.
+    np.testing.assert_allclose(evaluate(tex, uv[:50], jac[:50], "eval_3"), got[:50], atol=1e-6)
+    lum = got[:50] @ np.array([0.212671, 0.715160, 0.072169])
+    np.testing.assert_allclose(evaluate(tex, uv[:50], jac[:50], "eval_1")[:, 0], lum, atol=1e-5)
+
+
+@pytest.mark.parametrize("alpha", [0.5, 6.0])
+def test02_alpha_and_radius_follow_the_oracle(variant_llvm_ad_rgb, alpha):
+    rng = np.random.default_rng(5)
+    data = rng.random((H, W, 1)).astype(np.float32)
+    uv, jac = random_footprints(rng, 200, radius=1.3)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "alpha": alpha,
+                        "radius": 1.3, "max_eccentricity": 1e4, "max_minor_texels": 1e4})
+    ref = np.array([brute_force(data, u, j, "repeat", alpha=alpha, radius=1.3)
+                    for u, j in zip(uv, jac)])
+    assert np.max(np.abs(evaluate(tex, uv, jac) - ref)) <= 1e-4
+
+
+def level_colour_texture(size=64):
+    """A pyramid whose level l is the constant l (OpenImageIO's
+    texture-filtersize idea): a lookup's value is the level it used."""
+    tex = mi.load_dict({"type": "ellipse_bitmap",
+                        "data": mi.TensorXf(np.zeros((size, size, 1), np.float32)),
+                        "max_eccentricity": 64.0, "max_minor_texels": 2.0})
+    levels = [np.full(lv.shape, float(i), np.float32) for i, lv in enumerate(tex.pyramid.levels)]
+    tex.set_levels(levels)
+    return tex
+
+
+def jacobian(major, minor, angle, size=64, radius=0.5):
+    """J (per pixel, uv units) whose footprint ellipse has these semi-axes
+    (level-0 texels) with the major axis at ``angle``."""
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.array([[c, -s], [s, c]])
+    M = R @ np.diag([major, minor]) / (radius * size)
+    return np.array([M[0, 0], M[1, 0], M[0, 1], M[1, 1]])
+
+
+def test03_level_depends_only_on_minor_radius(variants_rgb):
+    """For every rotation and eccentricity 1..64 the level is
+    log2(minor / max_minor_texels), blended (so the value equals it)."""
+    tex = level_colour_texture()
+    rng = np.random.default_rng(2)
+    minors = [2.0, 3.0, 5.5, 8.0, 13.0] if dr.is_jit_v(mi.Float) else [3.0, 8.0]
+    eccs = [1.0, 1.5, 4.0, 16.0, 64.0] if dr.is_jit_v(mi.Float) else [1.0, 16.0]
+    angles = np.linspace(0, 2 * np.pi, 13 if dr.is_jit_v(mi.Float) else 3)
+    for minor in minors:
+        expected = np.clip(np.log2(minor / 2.0), 0, tex.pyramid.level_count - 1)
+        cases = [(ecc, a) for ecc in eccs for a in angles]
+        jac = np.array([jacobian(minor * ecc, minor, a) for ecc, a in cases])
+        uv = rng.uniform(0, 1, (len(cases), 2))
+        out = evaluate(tex, uv, jac)[:, 0]
+        np.testing.assert_allclose(out, expected, atol=2e-4, err_msg=f"minor={minor}")
+        level = footprint_info(tex, uv, jac)[2]
+        np.testing.assert_allclose(level, expected, atol=2e-4)
+
+
+def test04_eccentricity_clamp_enlarges_minor(variant_llvm_ad_rgb):
+    """Above max_eccentricity the minor becomes major / max_eccentricity."""
+    tex = level_colour_texture()
+    tex_clamped = mi.load_dict({"type": "ellipse_bitmap", "max_eccentricity": 4.0,
+                                "data": mi.TensorXf(np.zeros((64, 64, 1), np.float32))})
+    tex_clamped.set_levels([np.full(lv.shape, float(i), np.float32)
+                            for i, lv in enumerate(tex.pyramid.levels)])
+    jac = np.array([jacobian(40.0, 1.0, a) for a in np.linspace(0, 3, 7)])
+    uv = np.full((7, 2), 0.4)
+    expected = np.log2((40.0 / 4.0) / 2.0)
+    np.testing.assert_allclose(evaluate(tex_clamped, uv, jac)[:, 0], expected, atol=2e-4)
+
+
+def test05_trilinear_and_anisotropic_levels(variant_llvm_ad_rgb):
+    """trilinear: level where the major diameter is one texel; anisotropic:
+    where the clamped minor diameter is one texel."""
+    base = level_colour_texture()
+    levels = [np.full(lv.shape, float(i), np.float32) for i, lv in enumerate(base.pyramid.levels)]
+    uv = np.full((4, 2), 0.37)
+    jac = np.array([jacobian(12.0, 3.0, a) for a in (0.0, 0.5, 1.5, 2.5)])
+    for ft, expected in [("trilinear", np.log2(24.0)), ("anisotropic", np.log2(6.0))]:
+        tex = mi.load_dict({"type": "ellipse_bitmap", "filter_type": ft, "max_eccentricity": 8.0,
+                            "data": mi.TensorXf(np.zeros((64, 64, 1), np.float32))})
+        tex.set_levels(levels)
+        np.testing.assert_allclose(evaluate(tex, uv, jac)[:, 0], expected, atol=2e-4, err_msg=ft)
+
+
+@pytest.mark.parametrize("filter_type", ["ewa", "trilinear", "anisotropic", "bilinear", "nearest"])
+def test06_constant_texture_is_exact_and_results_are_convex(variants_rgb, filter_type):
+    rng = np.random.default_rng(4)
+    n = 400 if dr.is_jit_v(mi.Float) else 40
+    uv = rng.uniform(-2, 3, (n, 2))
+    jac = rng.normal(0, 1, (n, 4)) * np.exp(rng.uniform(-7, 0, (n, 1)))
+    const = mi.load_dict({"type": "ellipse_bitmap", "filter_type": filter_type,
+                          "data": mi.TensorXf(np.full((H, W, 3), 0.3712, np.float32))})
+    out = evaluate(const, uv, jac)
+    assert np.all(out == np.float32(0.3712))
+    data = rng.uniform(-2, 5, (H, W, 3)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "filter_type": filter_type,
+                        "data": mi.TensorXf(data), "wrap_mode": "mirror"})
+    out = evaluate(tex, uv, jac)
+    lo, hi = data.min((0, 1)), data.max((0, 1))
+    assert np.all(out >= lo - 1e-5) and np.all(out <= hi + 1e-5)
+
+
+def test07_linear_ramp_gives_value_at_centre(variant_llvm_ad_rgb):
+    """Symmetric kernel on a ramp: the ramp's value at the centre, up to the
+    asymmetry of the texel lattice inside the ellipse (a small fraction of a
+    texel for these footprints)."""
+    size = 256
+    x = (np.arange(size) + 0.5) / size
+    ramp = np.broadcast_to((0.2 + 0.5 * x[None, :] + 0.3 * x[:, None])[..., None],
+                           (size, size, 1)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(ramp.copy()),
+                        "wrap_mode": "clamp", "max_minor_texels": 4.0})
+    rng = np.random.default_rng(9)
+    uv = rng.uniform(0.3, 0.7, (300, 2))
+    jac = np.array([jacobian(rng.uniform(3, 20), rng.uniform(2, 3), rng.uniform(0, np.pi), size)
+                    for _ in range(300)])
+    out = evaluate(tex, uv, jac)[:, 0]
+    expected = 0.2 + 0.5 * uv[:, 0] + 0.3 * uv[:, 1]
+    # 0.8 / 256 is the value change over one texel: allow 5% of a texel.
+    assert np.max(np.abs(out - expected)) < 0.05 * 0.8 / size
+
+
+def test08_rotation_invariance(variant_llvm_ad_rgb):
+    """J and J R(90 deg) describe the same ellipse: same value. A 90 degree
+    rotation of the ellipse about a texel centre of a rotationally symmetric
+    texture: same value."""
+    n = 64
+    yy, xx = np.mgrid[0:n, 0:n] - 32.0  # centred on texel (32, 32)
+    radial = np.cos(np.hypot(xx, yy) * 0.9)[..., None].astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(radial), "wrap_mode": "clamp"})
+    uv = np.full((20, 2), 32.5 / n)
+    rng = np.random.default_rng(1)
+    jac = np.array([jacobian(rng.uniform(1, 16), rng.uniform(1, 2), rng.uniform(0, np.pi), n)
+                    for _ in range(20)])
+    same = jac[:, [2, 3, 0, 1]] * np.array([1, 1, -1, -1])  # (dx, dy) -> (dy, -dx)
+    np.testing.assert_allclose(evaluate(tex, uv, jac), evaluate(tex, uv, same), atol=1e-6)
+    rot = np.stack([-jac[:, 1], jac[:, 0], -jac[:, 3], jac[:, 2]], 1)  # R(90) M
+    np.testing.assert_allclose(evaluate(tex, uv, jac), evaluate(tex, uv, rot), atol=1e-5)
+
+
+def test09_degenerate_footprints_are_documented_branches(variant_llvm_ad_rgb):
+    rng = np.random.default_rng(8)
+    data = rng.random((H, W, 3)).astype(np.float32)
+    ewa = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data)})
+    bil = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "filter_type": "bilinear"})
+    uv = rng.uniform(0, 1, (6, 2))
+    # Below one texel (magnification), zero and NaN Jacobians: bilinear.
+    for jac in (np.full((6, 4), 1e-4), np.zeros((6, 4)), np.full((6, 4), np.nan)):
+        np.testing.assert_allclose(evaluate(ewa, uv, jac), evaluate(bil, uv), atol=1e-6)
+    # Infinite or far larger than the texture: the mean.
+    for jac in (np.full((6, 4), np.inf), np.tile([1e6, 0, 0, 1e6], (6, 1))):
+        np.testing.assert_allclose(evaluate(ewa, uv, jac), np.tile(data.mean((0, 1)), (6, 1)),
+                                   atol=1e-5)
+
+
+def test10_loop_work_is_bounded(variant_llvm_ad_rgb):
+    """Texels visited stay under the docstring's bound whatever the footprint."""
+    rng = np.random.default_rng(3)
+    data = rng.random((512, 512, 3)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data)})
+    n = 20000
+    uv = rng.uniform(-5, 5, (n, 2))
+    jac = rng.normal(0, 1, (n, 4)) * np.exp(rng.uniform(-12, 3, (n, 1)))
+    count = footprint_info(tex, uv, jac)[3]
+    e, m, rec = 8.0, 2.0, 1.0
+    bound = 2 * np.pi * (2 * m + np.sqrt(rec) + 1) * (2 * e * m + np.sqrt(rec) + 1)
+    assert count.max() <= bound, (count.max(), bound)
+    assert np.all(np.isfinite(evaluate(tex, uv, jac)))
