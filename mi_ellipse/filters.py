@@ -26,6 +26,9 @@ WRAP_MODES = ("repeat", "mirror", "clamp")
 # Beyond this |uv| a repeat/mirror coordinate is reduced by whole periods
 # first (exact in floating point), so uv * resolution never overflows int32.
 _UV_REDUCE = 1024.0
+# EWA keeps a clamp-mode centre within this many texels of the texture: the
+# edge texels repeat beyond it, and float32 still steps by 1 (2^24 does not).
+_FAR_TEXELS = float(2 ** 22)
 
 
 def blend(a, b, t):
@@ -62,6 +65,9 @@ class Lookups:
             self.widths_f = mi.Float(self.widths)
             self.heights_f = mi.Float(self.heights)
             self.offsets_u = mi.UInt32(self.offsets)
+            self.nominal_f = mi.Float([2.0 ** -lv for lv in range(self.level_count)])
+            self.inv_widths_f = mi.Float([1.0 / w for w in self.widths])
+            self.inv_heights_f = mi.Float([1.0 / h for h in self.heights])
 
     @staticmethod
     def channels_of(pyramid):
@@ -69,41 +75,55 @@ class Lookups:
 
     # ------------------------------------------------------------------ utils
     def level_table(self, level):
-        """(width, height, offset) of ``level``: Python numbers for a
-        constant level, per-lane arrays for a per-lane ``mi.UInt32`` level."""
-        if isinstance(level, int):
-            return float(self.widths[level]), float(self.heights[level]), self.offsets[level]
-        if _is_jit():
-            return (dr.gather(mi.Float, self.widths_f, level),
-                    dr.gather(mi.Float, self.heights_f, level),
-                    dr.gather(mi.UInt32, self.offsets_u, level))
-        lv = int(level)
-        return float(self.widths[lv]), float(self.heights[lv]), self.offsets[lv]
+        """(width, height, offset, 1/width, 1/height) of ``level``: Python
+        numbers for a constant level, per-lane arrays for a per-lane
+        ``mi.UInt32`` level."""
+        if isinstance(level, int) or not _is_jit():
+            lv = int(level)
+            w, h = float(self.widths[lv]), float(self.heights[lv])
+            return w, h, self.offsets[lv], 1.0 / w, 1.0 / h
+        return (dr.gather(mi.Float, self.widths_f, level),
+                dr.gather(mi.Float, self.heights_f, level),
+                dr.gather(mi.UInt32, self.offsets_u, level),
+                dr.gather(mi.Float, self.inv_widths_f, level),
+                dr.gather(mi.Float, self.inv_heights_f, level))
 
-    def wrap(self, x, n):
+    def nominal_scale(self, level):
+        """2^-level: level-0 texels per texel of ``level`` on a power-of-two
+        pyramid (rounding sizes up makes a real level's texels smaller)."""
+        if isinstance(level, int) or not _is_jit():
+            return 2.0 ** -int(level)
+        return dr.gather(mi.Float, self.nominal_f, level)
+
+    def wrap(self, x, n, inv_n):
         """Wrap integer-valued float coordinates ``x`` into [0, n) (floats).
 
-        A float Euclidean modulo: exact for |x| < 2^22 (texel centres are
-        half-way between multiples of n), no per-lane integer division."""
+        A float Euclidean modulo with a reciprocal multiply (no per-lane
+        integer or float division): exact for |x| < 2^20, since texel
+        coordinates + 1/2 stay half a texel away from multiples of n."""
         if self.wrap_mode == "clamp":
             return dr.clip(x, 0.0, n - 1.0)
-        q = dr.floor((x + 0.5) / n)
+        q = dr.floor((x + 0.5) * inv_n)
         r = dr.fma(-q, n, x)
         if self.wrap_mode == "mirror":
             odd = dr.fma(-2.0, dr.floor(q * 0.5), q) > 0.5
             r = dr.select(odd, n - 1.0 - r, r)
         return dr.clip(r, 0.0, n - 1.0)
 
-    def fetch(self, x, y, width, height, offset, active):
-        """Decoded texel at integer-valued float coordinates (x, y)."""
-        xi = mi.UInt32(self.wrap(x, width))
-        yi = mi.UInt32(self.wrap(y, height))
-        idx = offset + yi * mi.UInt32(width) + xi
+    def gather(self, xw, yw, width, offset, active):
+        """Decoded texel at wrapped (in-range) float coordinates."""
+        idx = offset + mi.UInt32(dr.fma(yw, width, xw))
         if _is_jit():
             return self.decode(dr.gather(self.texel_type, self.buf, idx, active))
         row = self.buf[int(idx)] if active else np.zeros(self.channels, np.float32)
         texel = float(row[0]) if self.channels == 1 else self.vec4(*[float(v) for v in row])
         return self.decode(texel)
+
+    def fetch(self, x, y, level_table, active):
+        """Decoded texel at integer-valued float coordinates (x, y) of a level."""
+        width, height, offset, inv_w, inv_h = level_table
+        return self.gather(self.wrap(x, width, inv_w), self.wrap(y, height, inv_h),
+                           width, offset, active)
 
     def reduce_uv(self, uv):
         if self.wrap_mode == "clamp":
@@ -115,29 +135,32 @@ class Lookups:
 
     # ------------------------------------------------- bitmap-exact filters
     def nearest(self, uv, active, level=0):
-        width, height, offset = self.level_table(level)
+        table = self.level_table(level)
+        width, height = table[0], table[1]
         uv = self.reduce_uv(uv)
         pos = mi.Point2f(uv.x * width, uv.y * height)
         pos_i = mi.Point2i(dr.floor(pos))
-        return self.fetch(mi.Float(pos_i.x), mi.Float(pos_i.y), width, height, offset, active)
+        return self.fetch(mi.Float(pos_i.x), mi.Float(pos_i.y), table, active)
 
     def bilinear(self, uv, active, level=0):
-        width, height, offset = self.level_table(level)
+        width, height, offset, inv_w, inv_h = self.level_table(level)
         uv = self.reduce_uv(uv)
         pos = mi.Point2f(dr.fma(uv.x, width, -0.5), dr.fma(uv.y, height, -0.5))
         pos_i = mi.Point2i(dr.floor(pos))
         w1 = pos - mi.Point2f(pos_i)
         w0 = 1.0 - w1
         x0, y0 = mi.Float(pos_i.x), mi.Float(pos_i.y)
+        xs = (self.wrap(x0, width, inv_w), self.wrap(x0 + 1.0, width, inv_w))
+        ys = (self.wrap(y0, height, inv_h), self.wrap(y0 + 1.0, height, inv_h))
         # Corner order and weights as Dr.Jit's Texture::eval, but blended as
         # differences to the first corner: a constant texture then comes out
         # exactly constant (bitmap's sum(w c) is off by rounding; the two
         # agree to a few ulp).
-        ref = self.fetch(x0, y0, width, height, offset, active)
+        ref = self.gather(xs[0], ys[0], width, offset, active)
         out = self.zero()
         for bx, by in ((1, 0), (0, 1), (1, 1)):
             weight = (1.0 * (w1.x if bx else w0.x)) * (w1.y if by else w0.y)
-            texel = self.fetch(x0 + bx, y0 + by, width, height, offset, active)
+            texel = self.gather(xs[bx], ys[by], width, offset, active)
             out = dr.fma(texel - ref, weight, out)
         return ref + out
 
@@ -187,15 +210,37 @@ class Lookups:
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
         centres lie inside the (clamped) ellipse ``e``, visiting per-row spans
         only. Returns (weighted sum, weight sum, texels visited)."""
-        width, height, offset = self.level_table(lvl)
+        table = self.level_table(lvl)
+        width, height, offset, inv_w, inv_h = table
         sxx, sxy, syy = level_covariance(e, width / self.w0, height / self.h0,
                                          reconstruction)
+        # A level that has shrunk to one texel along an axis (the 17x1 level
+        # of a 4097x3 texture) no longer halves the footprint there, and the
+        # ellipse spanned hundreds of rows of a one-row level (1.6 M texels
+        # per lookup). Such an axis is shrunk to its extent on a power-of-two
+        # pyramid, never below the level's size (it still covers a period):
+        # the loop bound holds. A no-op on power-of-two textures and
+        # wherever the ellipse fits in the level.
+        nominal = self.nominal_scale(lvl)
+        kx = dr.minimum(1.0, dr.maximum(nominal * self.w0 * inv_w, width * dr.rsqrt(sxx)))
+        ky = dr.minimum(1.0, dr.maximum(nominal * self.h0 * inv_h, height * dr.rsqrt(syy)))
+        sxx, sxy, syy = sxx * (kx * kx), sxy * (kx * ky), syy * (ky * ky)
         det = dr.maximum(dr.fma(sxx, syy, -(sxy * sxy)), 1e-20)
         inv_det = dr.rcp(det)
         qa, qb, qc = syy * inv_det, -2.0 * sxy * inv_det, sxx * inv_det
         inv_syy = dr.rcp(syy)
-        cx = dr.fma(uv.x, width, -0.5)
-        cy = dr.fma(uv.y, height, -0.5)
+        # Centre in level texels, whole periods off (repeat, mirror) or at
+        # most _FAR_TEXELS out (clamp): from 2^24 on x + 1 == x in float32,
+        # and the row loop never ended (uv = 1e6 on a 53-wide texture).
+        if self.wrap_mode == "clamp":
+            cx = dr.clip(dr.fma(uv.x, width, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
+            cy = dr.clip(dr.fma(uv.y, height, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
+        else:
+            period = 1.0 if self.wrap_mode == "repeat" else 2.0
+            ux = dr.fma(-period, dr.floor(uv.x / period), uv.x)
+            uy = dr.fma(-period, dr.floor(uv.y / period), uv.y)
+            cx = dr.fma(ux, width, -0.5)
+            cy = dr.fma(uy, height, -0.5)
         ey = dr.sqrt(syy)
         w_edge = dr.exp(-alpha)
 
@@ -212,14 +257,14 @@ class Lookups:
         # Average differences to the texel nearest the centre: a constant
         # texture then gives exactly its value (sum(w c) / sum(w) would be
         # off by rounding), and HDR values keep their precision.
-        ref = self.fetch(dr.round(cx), dr.round(cy), width, height, offset, active)
+        ref = self.fetch(dr.round(cx), dr.round(cy), table, active)
 
         def body(x, x_end, y, acc, wsum, count):
             inside = x <= x_end
             dx, dy = x - cx, y - cy
             q = dr.fma(qa * dx, dx, dr.fma(qb * dx, dy, qc * dy * dy))
             w = dr.select(inside & (q < 1.0), dr.exp(-alpha * q) - w_edge, 0.0)
-            texel = self.fetch(x, y, width, height, offset, active & (w > 0))
+            texel = self.fetch(x, y, table, active & (w > 0))
             acc = dr.fma(texel - ref, w, acc)
             wsum = wsum + w
             count = count + dr.select(inside, 1, 0)
@@ -242,8 +287,7 @@ class Lookups:
 
     def coarsest(self, active):
         """The single texel of the 1x1 top level: the texture's mean."""
-        return self.fetch(mi.Float(0.0), mi.Float(0.0), 1.0, 1.0,
-                          self.offsets[-1], active)
+        return self.gather(mi.Float(0.0), mi.Float(0.0), 1.0, self.offsets[-1], active)
 
     def ewa(self, uv, e, params, active):
         """Elliptical weighted average between the two levels around the one

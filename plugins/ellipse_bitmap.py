@@ -19,7 +19,7 @@ FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
 FOOTPRINT_FILTERS = ("trilinear", "anisotropic", "ewa")
 
 # Defaults of the footprint parameters; see the class docstring for why.
-DEFAULTS = dict(radius=0.5, max_eccentricity=8.0, max_minor_texels=2.0,
+DEFAULTS = dict(radius=0.5, max_eccentricity=8.0, max_minor_texels=1.0,
                 alpha=2.0, reconstruction=1.0)
 # Legal ranges: (lower bound, lower inclusive?, upper bound).
 RANGES = dict(radius=(0.0, False, 1e4), max_eccentricity=(1.0, True, 1e4),
@@ -268,11 +268,21 @@ def _define_class():
                                  mi.Vector2f(dy.x * w * r, dy.y * h * r))
                 if ft == "ewa":
                     value, level, count = lk.ewa(uv, e, self._params, good)
-                elif ft == "trilinear":
-                    level = lk.level_of_major(e)
-                    value = lk.trilinear(uv, level, good)
                 else:
-                    value = lk.anisotropic(uv, e, self._params[1], good)
+                    # The degenerate cases of the docstring, as in ewa: an
+                    # undefined footprint is bilinear, an infinite one the
+                    # mean (a NaN level or tap count would gather anywhere).
+                    fine = good & e.valid
+                    undefined = good & logical_not(e.valid) & logical_not(e.huge)
+                    huge = good & e.huge
+                    if ft == "trilinear":
+                        level = dr.select(fine, lk.level_of_major(e), 0.0)
+                        value, count = lk.trilinear(uv, level, fine), 8
+                    else:
+                        value, taps = lk.anisotropic(uv, e, self._params[1], fine)
+                        count = dr.select(fine, 8 * taps, 4)
+                    value = dr.select(undefined, lk.bilinear(uv, undefined), value)
+                    value = dr.select(huge, lk.coarsest(huge), value)
             value = dr.select(bad, lk.coarsest(bad), value)
             return value, e, level, count
 
@@ -338,15 +348,16 @@ def _define_class():
             pos = mi.Point2f(dr.fma(uv.x, w, -0.5), dr.fma(uv.y, h, -0.5))
             pos_i = mi.Point2i(dr.floor(pos))
             x0, y0 = mi.Float(pos_i.x), mi.Float(pos_i.y)
-            f = [lk.fetch(x0 + bx, y0 + by, w, h, 0, active & finite)
+            table = lk.level_table(0)
+            f = [lk.fetch(x0 + bx, y0 + by, table, active & finite)
                  for bx, by in ((0, 0), (1, 0), (0, 1), (1, 1))]
             w1 = pos - mi.Point2f(pos_i)
             w0 = 1.0 - w1
             gx = dr.fma(w0.y, f[1] - f[0], w1.y * (f[3] - f[2]))
             gy = dr.fma(w0.x, f[2] - f[0], w1.x * (f[3] - f[1]))
-            m = self.to_uv_matrix
-            return mi.Vector2f(w * (m[0, 0] * gx + m[1, 0] * gy),
-                               h * (m[0, 1] * gx + m[1, 1] * gy))
+            # Python floats: a numpy scalar times a symbolic array fails.
+            m00, m01, m10, m11 = (float(v) for v in self.to_uv_matrix[:2, :2].ravel())
+            return mi.Vector2f(w * (m00 * gx + m10 * gy), h * (m01 * gx + m11 * gy))
 
         def footprint_info(self, si, active=True):
             """(major radius, minor radius, level, texels touched) of the

@@ -255,11 +255,14 @@ def test11_cpp_plugins_call_every_method(variant_llvm_ad_rgb, bsdf):
 
 
 @pytest.mark.parametrize("variant", ["scalar_spectral", "llvm_ad_spectral"])
-def test12_spectral_variants_render_like_bitmap(variant):
+def test12_spectral_variants_render_like_bitmap(variant, tmp_path):
+    """From a file (bitmap takes a *tensor* as sRGB-model coefficients in
+    spectral variants; a file is converted by both)."""
     mi.set_variant(variant)
     mi_ellipse.register()
     rng = np.random.default_rng(5)
-    data = rng.random((6, 5, 3)).astype(np.float32)
+    path = str(tmp_path / "s.exr")
+    mi.Bitmap(rng.random((6, 5, 3)).astype(np.float32), mi.Bitmap.PixelFormat.RGB).write(path)
 
     def render(tex_type):
         scene = mi.load_dict({
@@ -269,7 +272,7 @@ def test12_spectral_variants_render_like_bitmap(variant):
                 "sampler": {"type": "independent"},
                 "film": {"type": "hdrfilm", "width": 8, "height": 8, "rfilter": {"type": "box"}}},
             "shape": {"type": "rectangle", "emitter": {"type": "area", "radiance": {
-                "type": tex_type, "filter_type": "bilinear", "data": mi.TensorXf(data)}}}})
+                "type": tex_type, "filter_type": "bilinear", "filename": path}}}})
         return np.array(mi.render(scene, spp=16, seed=1))
 
     a, b = render("bitmap"), render("ellipse_bitmap")

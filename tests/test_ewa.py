@@ -130,6 +130,7 @@ def test04_eccentricity_clamp_enlarges_minor(variant_llvm_ad_rgb):
     """Above max_eccentricity the minor becomes major / max_eccentricity."""
     tex = level_colour_texture()
     tex_clamped = mi.load_dict({"type": "ellipse_bitmap", "max_eccentricity": 4.0,
+                                "max_minor_texels": 2.0,
                                 "data": mi.TensorXf(np.zeros((64, 64, 1), np.float32))})
     tex_clamped.set_levels([np.full(lv.shape, float(i), np.float32)
                             for i, lv in enumerate(tex.pyramid.levels)])
@@ -233,7 +234,8 @@ def test10_loop_work_is_bounded(variant_llvm_ad_rgb):
     uv = rng.uniform(-5, 5, (n, 2))
     jac = rng.normal(0, 1, (n, 4)) * np.exp(rng.uniform(-12, 3, (n, 1)))
     count = footprint_info(tex, uv, jac)[3]
-    e, m, rec = 8.0, 2.0, 1.0
+    e, m, rec = (tex.settings[k] for k in ("max_eccentricity", "max_minor_texels",
+                                           "reconstruction"))
     bound = 2 * np.pi * (2 * m + np.sqrt(rec) + 1) * (2 * e * m + np.sqrt(rec) + 1)
     assert count.max() <= bound, (count.max(), bound)
     assert np.all(np.isfinite(evaluate(tex, uv, jac)))
