@@ -206,6 +206,7 @@ def _define_class():
 
         def _build(self, texels, levels=None):
             self.texels = texels                      # level 0, linear
+            self.data = mi.TensorXf(texels)           # exposed through traverse
             self.channels = texels.shape[2]
             self.pyramid = Pyramid(texels, levels)
             self._coefficients = spectral and self.channels == 3 and not self.raw
@@ -381,17 +382,18 @@ def _define_class():
 
         # ------------------------------------------------------ traversal
         def traverse(self, callback):
-            callback.put("data", mi.TensorXf(self.texels), mi.ParamFlags.Differentiable)
+            # The exposed objects are updated in place by mi.SceneParameters.
+            callback.put("data", self.data, mi.ParamFlags.Differentiable)
             callback.put("to_uv", self.to_uv, mi.ParamFlags.NonDifferentiable)
 
         def parameters_changed(self, keys=[]):
-            params = mi.traverse(self)
             if not keys or "to_uv" in keys:
-                t = params["to_uv"]
-                self.to_uv_matrix = np.array(t.matrix, dtype=np.float64)
+                self.to_uv_matrix = np.array(self.to_uv.matrix, dtype=np.float64)
                 self._set_transform(self.to_uv_matrix)
             if not keys or "data" in keys:
-                data = np.array(params["data"], dtype=np.float32)
+                data = np.array(self.data.numpy(), dtype=np.float32)
+                if data.ndim == 2:
+                    data = data[:, :, None]
                 if data.ndim != 3 or data.shape[2] not in (1, 3) or min(data.shape[:2]) < 1:
                     raise ValueError(
                         f"parameters_changed(): ellipse_bitmap 'data' must have shape "

@@ -199,7 +199,8 @@ def test08_rotation_invariance(variant_llvm_ad_rgb):
     n = 64
     yy, xx = np.mgrid[0:n, 0:n] - 32.0  # centred on texel (32, 32)
     radial = np.cos(np.hypot(xx, yy) * 0.9)[..., None].astype(np.float32)
-    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(radial), "wrap_mode": "clamp"})
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(radial),
+                        "wrap_mode": "clamp", "max_minor_texels": 100.0})  # level 0
     uv = np.full((20, 2), 32.5 / n)
     rng = np.random.default_rng(1)
     jac = np.array([jacobian(rng.uniform(1, 16), rng.uniform(1, 2), rng.uniform(0, np.pi), n)
