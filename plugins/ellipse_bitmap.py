@@ -10,8 +10,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_ellipse.ellipse import ellipse_axes, logical_not
+from mi_ellipse.ellipse import Ellipse, ellipse_axes, logical_not
 from mi_ellipse.filters import WRAP_MODES, Lookups
+from mi_ellipse.projection import PROJECTIONS, position_partials, project
 from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels
 
 FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
@@ -23,7 +24,7 @@ DEFAULTS = dict(radius=0.5, max_eccentricity=8.0, max_minor_texels=1.0,
                 alpha=2.0, reconstruction=1.0)
 # Legal ranges: (lower bound, lower inclusive?, upper bound).
 RANGES = dict(radius=(0.0, False, 1e4), max_eccentricity=(1.0, True, 1e4),
-              max_minor_texels=(0.0, False, 1e4), alpha=(0.0, False, 1e3),
+              max_minor_texels=(0.0, False, 1e4), alpha=(1e-3, True, 1e3),
               reconstruction=(0.0, True, 1e4))
 
 
@@ -117,6 +118,19 @@ def _define_class():
            - |bool|
            - Accepted for compatibility with ``bitmap``; lookups are always
              software gathers from one flat buffer. (Default: ``true``)
+         * - projection
+           - |string|
+           - Where uv come from: ``uv`` (the shape's), ``planar``, ``cylinder``
+             or ``spherical`` projection of the hit position, with an analytic
+             screen->texture Jacobian (see ``mi_ellipse.projection``; uv
+             partials from the integrator are only used to rebuild the
+             position differentials). (Default: ``uv``)
+         * - projection_transform
+           - |transform|
+           - Places the projection (a ``to_world``-style transform of its
+             local frame: plane z=0 with uv = (x, y); cylinder/sphere axis z,
+             u the angle around it, v = z or the polar angle / pi).
+             (Default: identity)
          * - radius
            - |float|
            - Radius in pixels of the circle around the sampling location that
@@ -136,7 +150,9 @@ def _define_class():
          * - alpha
            - |float|
            - Falloff of the truncated Gaussian weight exp(-alpha q) - exp(-alpha),
-             q the normalised squared radius. (Default: 2, as pbrt and Mitsuba 0.6)
+             q the normalised squared radius. In [1e-3, 1e3]: below, the two
+             exponentials cancel in float32 and every weight is zero.
+             (Default: 2, as pbrt and Mitsuba 0.6)
          * - reconstruction
            - |float|
            - Isotropic variance (texel^2) added to the footprint ellipse
@@ -195,6 +211,17 @@ def _define_class():
             self.settings = {k: _float(props, k, name, alias.get(k)) for k in DEFAULTS}
             self.needs_footprint = self.filter_type in FOOTPRINT_FILTERS
             texels, self.source = load_texels(props, name)
+            self.projection = _choice(props, "projection", "uv", PROJECTIONS, name)
+            if "projection_transform" in props:
+                m = np.array(props["projection_transform"].matrix, dtype=np.float64)
+                if not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:3, :3])) < 1e-30:
+                    raise ValueError(f"{name}: parameter 'projection_transform' must be a "
+                                     f"finite, invertible transform")
+            else:
+                m = np.eye(4)
+            self.projection_matrix = m
+            local = mi.ScalarTransform4f(mi.ScalarMatrix4f(np.linalg.inv(m).tolist()))
+            self._to_local = mi.Transform4f(local)
             self.to_uv_matrix = _to_uv_matrix(props)
             self._set_transform(self.to_uv_matrix)
             self._build(texels)
@@ -248,7 +275,8 @@ def _define_class():
             Returns (value, ellipse or None, level, texels touched)."""
             lk = copy.copy(self.lookups)
             lk.decode, lk.zero = decode, zero
-            uv = self._to_uv @ si.uv
+            uv0, duv_dx, duv_dy = self.parametrisation(si)
+            uv = self._to_uv @ uv0
             # NaN/inf uv: the texture's mean (documented), never NaN.
             finite = dr.isfinite(uv.x) & dr.isfinite(uv.y)
             uv = dr.select(finite, uv, mi.Point2f(0.5))
@@ -263,10 +291,17 @@ def _define_class():
             else:
                 w, h = float(self.pyramid.width), float(self.pyramid.height)
                 r = self._params[0]
-                dx = self._to_uv @ mi.Vector2f(si.duv_dx)
-                dy = self._to_uv @ mi.Vector2f(si.duv_dy)
+                dx = self._to_uv @ mi.Vector2f(duv_dx)
+                dy = self._to_uv @ mi.Vector2f(duv_dy)
                 e = ellipse_axes(mi.Vector2f(dx.x * w * r, dx.y * h * r),
                                  mi.Vector2f(dy.x * w * r, dy.y * h * r))
+                # Undefined and infinite footprints take the documented
+                # branches; a unit circle stands in for them so that no NaN
+                # reaches a level or an index (scalar variants raise on
+                # int(NaN), JIT ones would gather anywhere).
+                e_in = e
+                e = Ellipse(dr.select(e.valid, e.major, 1.0), dr.select(e.valid, e.minor, 1.0),
+                            e.cos, e.sin, e.valid, e.huge)
                 if ft == "ewa":
                     value, level, count = lk.ewa(uv, e, self._params, good)
                 else:
@@ -284,8 +319,19 @@ def _define_class():
                         count = dr.select(fine, 8 * taps, 4)
                     value = dr.select(undefined, lk.bilinear(uv, undefined), value)
                     value = dr.select(huge, lk.coarsest(huge), value)
+                e = e_in
             value = dr.select(bad, lk.coarsest(bad), value)
             return value, e, level, count
+
+        def parametrisation(self, si):
+            """(uv, duv_dx, duv_dy): the shape's, or the projection's with
+            its analytic Jacobian (mi_ellipse.projection)."""
+            if self.projection == "uv":
+                return si.uv, si.duv_dx, si.duv_dy
+            dp_dx, dp_dy = position_partials(si)
+            t = self._to_local
+            return project(self.projection, t @ mi.Point3f(si.p),
+                           t @ mi.Vector3f(dp_dx), t @ mi.Vector3f(dp_dy))
 
         def _decode_rgb(self):
             if self.channels == 1:
@@ -342,7 +388,7 @@ def _define_class():
                 lambda t: mi.luminance(mi.Color3f(t.x, t.y, t.z)))
             lk = copy.copy(self.lookups)
             lk.decode, lk.zero = lum, (lambda: mi.Float(0.0))
-            uv = self._to_uv @ si.uv
+            uv = self._to_uv @ self.parametrisation(si)[0]
             finite = dr.isfinite(uv.x) & dr.isfinite(uv.y)
             uv = dr.select(finite, uv, mi.Point2f(0.5))
             w, h = float(self.pyramid.width), float(self.pyramid.height)
