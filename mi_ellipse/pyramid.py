@@ -160,14 +160,36 @@ def _box_matrix(n_fine: int, n_coarse: int) -> np.ndarray:
     return m
 
 
+def _box_taps(n_fine: int, n_coarse: int):
+    """The non-zero entries of :func:`_box_matrix`, row by row: fine indices
+    and weights, both (n_coarse, k), k <= 3 (a coarse texel spans at most two
+    finer ones), zero-weight padding. Multiplying by the dense matrix costs
+    O(n^3) (38 s for a 2048^2 texture, ~40 min for 8192^2); the taps O(n^2)."""
+    scale = n_fine / n_coarse
+    rows = []
+    for i in range(n_coarse):
+        lo, hi = i * scale, (i + 1) * scale
+        rows.append([(j, (min(hi, j + 1) - max(lo, j)) / scale)
+                     for j in range(int(math.floor(lo)), min(n_fine, int(math.ceil(hi))))])
+    k = max(len(r) for r in rows)
+    idx = np.zeros((n_coarse, k), dtype=np.int64)
+    wgt = np.zeros((n_coarse, k), dtype=np.float64)
+    for i, r in enumerate(rows):
+        for t, (j, v) in enumerate(r):
+            idx[i, t], wgt[i, t] = j, v
+    return idx, wgt
+
+
 def downsample(level: np.ndarray, w: int, h: int) -> np.ndarray:
     """Reduce a (H, W, C) level to (h, w, C) with the fractional box filter."""
     H, W, _ = level.shape
     x = level.astype(np.float64)
     if W != w:
-        x = np.einsum("ij,hjc->hic", _box_matrix(W, w), x)
+        idx, wgt = _box_taps(W, w)
+        x = sum(x[:, idx[:, t], :] * wgt[None, :, t, None] for t in range(idx.shape[1]))
     if H != h:
-        x = np.einsum("ij,jwc->iwc", _box_matrix(H, h), x)
+        idx, wgt = _box_taps(H, h)
+        x = sum(x[idx[:, t], :, :] * wgt[:, t, None, None] for t in range(idx.shape[1]))
     return x
 
 

@@ -1,5 +1,771 @@
-"""Placeholder: the ellipse_path integrator is being written (issue 4)."""
+"""The ``ellipse_path`` integrator plugin: Mitsuba's ``path`` that hands the
+pixel footprint (``si.duv_dx``/``si.duv_dy``) to textures, and pays for it only
+in scenes whose textures ask for it.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+#: Names of the optional footprint AOVs, in the order they are written.
+AOV_NAMES = ("footprint_major", "footprint_minor", "footprint_level", "footprint_texels")
+DIFFERENTIAL_MODES = ("auto", "on", "off")
+ROUGH_MODES = ("none", "glossy", "camera")
+
+# Defaults (the class docstring says why; ``python -m mi_ellipse.bench_integrator``
+# measures them).
+DEFAULT_OFFSET = 0.3          # mental ray's projection helper, as issue 4 asks
+DEFAULT_SPP_EXPONENT = 0.0    # full-pixel footprints at every sample count
+
+
+def _choice(props, key, default, legal):
+    value = str(props.get(key, default))
+    if value not in legal:
+        options = ", ".join(f'"{v}"' for v in legal[:-1]) + f', or "{legal[-1]}"'
+        raise ValueError(f'ellipse_path: invalid {key} "{value}", must be one of: {options}!')
+    return value
+
+
+def _number(props, key, default, lo, hi):
+    value = props.get(key, default)
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"ellipse_path: parameter '{key}' must be a number, got {value!r}")
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise ValueError(f"ellipse_path: parameter '{key}' = {value} must be finite and "
+                         f"in [{lo:g}, {hi:g}]")
+    return value
+
+
+# ---------------------------------------------------------------------------
+#                  Which textures of a scene need footprints
+# ---------------------------------------------------------------------------
+
+def _scene_graph(root):
+    """Parents of every object reachable from ``root`` through ``traverse()``.
+
+    ``mi.traverse`` keeps one parent per object; a BSDF shared by several
+    shapes needs all of them, so we walk the graph ourselves."""
+    parents = {root: []}
+
+    class Walk(mi.TraversalCallback):
+        def __init__(self, node):
+            mi.TraversalCallback.__init__(self)
+            self.node = node
+
+        def put(self, name, value, flags, cpptype=None):
+            if isinstance(value, mi.Object):
+                self.put_object(name, value, flags)
+
+        def put_value(self, name, value, flags, cpptype=None):
+            pass
+
+        def put_object(self, name, obj, flags):
+            if obj is None:
+                return
+            seen = obj in parents
+            parents.setdefault(obj, []).append(self.node)
+            if not seen:
+                obj.traverse(Walk(obj))
+
+    root.traverse(Walk(root))
+    return parents
+
+
+def footprint_textures(scene):
+    """The textures reachable from a shape's BSDF or emitter that need a pixel
+    footprint (attribute ``needs_footprint``), each with the shapes using it.
+
+    Returns a list of ``(texture, [shape, ...])``."""
+    parents = _scene_graph(scene)
+    out = []
+    for node in parents:
+        if not getattr(node, "needs_footprint", False):
+            continue
+        shapes, todo, seen = [], [node], set()
+        while todo:
+            n = todo.pop()
+            if n in seen:
+                continue
+            seen.add(n)
+            if isinstance(n, mi.Shape):
+                shapes.append(n)
+            else:
+                todo.extend(parents.get(n, []))
+        if shapes:
+            out.append((node, shapes))
+    return out
+
+
+# ---------------------------------------------------------------------------
+#                              Differential maths
+# ---------------------------------------------------------------------------
+
+def _uv_partials(si, dp):
+    """uv change for a position change ``dp`` in the tangent plane (least
+    squares on ``dp_du``/``dp_dv``, as ``compute_uv_partials``); zero where the
+    parametrisation is degenerate."""
+    a00 = dr.dot(si.dp_du, si.dp_du)
+    a01 = dr.dot(si.dp_du, si.dp_dv)
+    a11 = dr.dot(si.dp_dv, si.dp_dv)
+    inv_det = dr.rcp(dr.fma(a00, a11, -a01 * a01))
+    inv_det = dr.select(dr.isfinite(inv_det), inv_det, 0.0)
+    b0 = dr.dot(si.dp_du, dp)
+    b1 = dr.dot(si.dp_dv, dp)
+    duv = mi.Vector2f(dr.fma(a11, b0, -a01 * b1), dr.fma(a00, b1, -a01 * b0)) * inv_det
+    return dr.select(dr.isfinite(duv.x) & dr.isfinite(duv.y), duv, mi.Vector2f(0.0))
+
+
+def _transfer(n, D, tau, dO, dD, s):
+    """Position change per pixel at a hit, on the tangent plane ``n``.
+
+    The ray is ``O + tau D`` with derivatives ``dO``, ``dD`` per pixel. With
+    ``s > 0``, the secant of mental ray's projection helper: the ray offset by
+    ``s`` pixels, ``(O + s dO) + t (D + s dD)``, is intersected with the plane
+    and the difference divided by ``s``; ``s = 0`` is the derivative (Igehy's
+    transfer). Written without the cancellation of ``(q - p) / s``."""
+    g = dr.dot(n, dO) + tau * dr.dot(n, dD)           # rate of plane distance
+    inv = dr.rcp(dr.dot(n, D) + s * dr.dot(n, dD))
+    return mi.Vector3f(dO + (tau - s * g * inv) * dD - D * (g * inv))
+
+
+def _scatter_delta(d, dd, n, dn, wo, eta_rel, reflected, refracted):
+    """Per-pixel change of the outgoing direction ``wo`` after a perfect
+    reflection or refraction (Igehy 1999), for the incoming unit direction
+    ``d`` with change ``dd``, shading normal ``n`` with change ``dn``;
+    ``eta_rel`` = n_incident / n_transmitted. Pass-through otherwise."""
+    flip = dr.select(dr.dot(d, n) > 0, -1.0, 1.0)      # face the incoming ray
+    n, dn = mi.Vector3f(n) * flip, mi.Vector3f(dn) * flip
+    c = -dr.dot(d, n)                                  # cos(theta_i) > 0
+    dc = -(dr.dot(dd, n) + dr.dot(d, dn))
+    d_refl = dd + 2.0 * (dc * n + c * dn)
+    k = -dr.dot(wo, n)                                 # cos(theta_t) > 0
+    k = dr.select(k > 1e-6, k, 1e-6)
+    mu = eta_rel * c - k
+    dmu = eta_rel * dc * (1.0 - eta_rel * c * dr.rcp(k))
+    d_refr = eta_rel * dd + dmu * n + mu * dn
+    return mi.Vector3f(dr.select(reflected, d_refl, dr.select(refracted, d_refr, dd)))
+
+
+def _not(mask):
+    """Logical not of a Dr.Jit mask or a Python bool (scalar variants)."""
+    return not mask if isinstance(mask, bool) else ~mask
+
+
+def _mis_weight(pdf_a, pdf_b):
+    """Power heuristic, as Mitsuba's ``path``."""
+    a2, b2 = dr.square(pdf_a), dr.square(pdf_b)
+    w = a2 * dr.rcp(a2 + b2)   # rcp: no ZeroDivisionError in scalar variants
+    return dr.detach(dr.select(dr.isfinite(w), w, 0.0))
+
+
+def _define_class():
+    """Build the plugin class for the active variant (a Python plugin class is
+    bound to the variant active when its ``class`` statement runs)."""
+
+    class Differentials:
+        """Ray differentials carried along a path, per one-pixel step: the
+        ray is ``O + t D`` with ``|D| = scale`` (the image-plane
+        parametrisation at the camera, 1 after a bounce)."""
+        DRJIT_STRUCT = {
+            "dO_x": mi.Vector3f,    # Origin change per pixel in x
+            "dO_y": mi.Vector3f,    # ... in y
+            "dD_x": mi.Vector3f,    # Direction change per pixel in x
+            "dD_y": mi.Vector3f,    # ... in y
+            "scale": mi.Float,      # |D|
+            "lead": mi.Float,       # ray parameter from the family's origin to ray.o
+            "ok": mi.Bool,          # Valid (no rough bounce yet)?
+            "diffuse": mi.Bool,     # A diffuse bounce happened?
+        }
+
+    class EllipsePathIntegrator(mi.SamplingIntegrator):
+        r"""
+        Path tracer with texture footprints (:monosp:`ellipse_path`)
+        -------------------------------------------------------------
+
+        .. pluginparameters::
+
+         * - max_depth
+           - |int|
+           - Longest path depth in the output image (-1 is :math:`\infty`). A
+             value of 1 renders directly visible emitters only, 2 direct
+             illumination, and so on. (Default: -1)
+         * - rr_depth
+           - |int|
+           - Path depth at which Russian roulette starts. (Default: 5)
+         * - hide_emitters
+           - |bool|
+           - Hide directly visible emitters. (Default: no, i.e. |false|)
+         * - differentials
+           - |string|
+           - ``auto``: trace ray differentials only if a texture reachable from
+             a shape's BSDF or emitter has ``needs_footprint`` (an
+             ``ellipse_bitmap`` whose ``filter_type`` is ``trilinear``,
+             ``anisotropic`` or ``ewa``); ``on``: always (to measure their cost);
+             ``off``: never. (Default: ``auto``)
+         * - offset
+           - |float|
+           - Offset in pixels of the two extra rays of the projection helper
+             at primary hits; 0 is the analytic limit. (Default: 0.3)
+         * - jitter
+           - |bool|
+           - Jitter the sample positions inside the pixel. When differentials
+             are traced and this is not given: pixel centres at 1 spp (the
+             texture filter already integrates the pixel), jittered at higher
+             sample counts (geometric edges need it). Without differentials
+             positions are always jittered, as in ``path``. (Default: unset)
+         * - spp_exponent
+           - |float|
+           - The footprint given to textures is the per-pixel one times
+             :math:`\text{spp}^{-\text{spp\_exponent}}`; 0.5 is what Mitsuba's
+             C++ render loop does to ray differentials. (Default: 0)
+         * - rough
+           - |string|
+           - Footprints after non-specular bounces: ``none`` (zero partials:
+             textures fall back to bilinear), ``camera`` (pbrt-v4's
+             approximation: the footprint the point would have if the camera
+             saw it directly) or ``glossy`` (``camera`` after glossy bounces,
+             ``none`` once a diffuse bounce happened). (Default: ``glossy``)
+         * - footprint_aovs
+           - |bool|
+           - Add the AOVs ``footprint_major``, ``footprint_minor`` (radii in
+             texels), ``footprint_level`` and ``footprint_texels`` of the first
+             footprint lookup along each path (from the texture's
+             ``footprint_info``; zero where there is none). (Default: |false|)
+
+        The estimator is that of Mitsuba's ``path``: emitter sampling and BSDF
+        sampling combined by multiple importance sampling (power heuristic),
+        Russian roulette from ``rr_depth`` on, throughput and IOR scaling
+        alike. What it adds is the pixel footprint: before every BSDF
+        evaluation or sample and every emitter evaluation (a textured
+        ``area`` light), ``si.duv_dx``/``si.duv_dy`` hold the change of the uv
+        coordinates per one-pixel step in x and y, so any texture lookup
+        (``eval``, ``eval_1``, ``eval_3``) can filter. Emitter samples drawn by
+        next-event estimation have no footprint (they are not seen through a
+        pixel) and see zero partials.
+
+        *Primary hits* use mental ray's projection helper: the camera rays
+        offset by ``offset`` pixels in x and in y (same time, wavelength and
+        aperture sample; for projective cameras the exact rays of the offset
+        sample positions, built from the sensor's ray differentials) are
+        intersected with the tangent plane of the hit, and the differences
+        divided by ``offset``; 0 is the derivative. Where the camera-to-surface
+        map is affine (orthographic cameras, or a plane parallel to the image
+        plane) the result does not depend on ``offset``; on a tilted plane
+        under perspective it is the secant over ``offset`` pixels, which
+        differs from the derivative by the factor
+        :math:`1/(1 + \text{offset}\,r)`, :math:`r` the relative change of
+        depth per pixel (small except near a horizon). 0.3 keeps the secant
+        close to the local derivative while staying a finite difference.
+        ``offset = 1`` is what ``si.compute_uv_partials`` computes from the
+        sensor's ray differentials, but for one detail: Mitsuba starts camera
+        rays on the near-clip plane and sets ``o_x = o``, so its offset rays
+        miss the lens by ``near_clip`` and its partials are off by about
+        ``near_clip / distance``; here the offset rays start at the lens.
+
+        *Specular chains*: through perfect reflection and refraction (any
+        BSDF lobe flagged ``DeltaReflection``/``DeltaTransmission``: smooth
+        ``conductor``, ``dielectric``, ``thindielectric``, ``plastic``'s
+        coating) the differentials are transferred to the hit and
+        reflected or refracted with the shading normal and its derivative
+        (Igehy 1999), so a texture seen in a mirror or through glass is
+        filtered with the footprint of its virtual image. After a rough
+        bounce the differentials are dropped; what textures see then is set
+        by ``rough``. Measured (``bench_integrator``, section ``rough``): in a
+        glossy mirror (roughconductor, alpha 0.03) the camera approximation
+        cuts the RMSE at 4 spp from 0.140 (none, the same as bilinear) to
+        0.103; after diffuse bounces filtering cannot be seen but costs
+        (``camera`` takes 2.5x the time of ``none`` on a Cornell box with
+        EWA-textured walls, ``glossy`` 1.01x), hence ``glossy``.
+
+        *Sample count and jitter*: the partials are per pixel times
+        :math:`\text{spp}^{-\text{spp\_exponent}}`; each texture applies its
+        own ``radius`` on top. Measured on an emissive checkerboard plane to
+        the horizon (EWA, RMSE against a box-filtered 2048-spp reference,
+        ``bench_integrator`` section ``spp``): at 1 spp pixel centres give
+        0.066 and jittered samples 0.137, so centres are the 1-spp default;
+        with jitter, exponent 0 / 0.25 / 0.5 give 0.071 / 0.079 / 0.087 at
+        4 spp and 0.038 / 0.044 / 0.049 at 16 spp (centres stay at 0.066), so
+        above 1 spp the default is jitter with full-pixel footprints
+        (exponent 0): the blur of the filter and that of the box-distributed
+        samples add, and the sum is closer to the pixel box than a smaller
+        filter with aliasing left in. Geometric edges need the jitter anyway.
+        ``offset`` 0 / 0.3 / 1 gave 0.064 / 0.066 / 0.069 at 1 spp.
+
+        Without footprint-needing textures (``differentials = auto``) the
+        integrator renders with Mitsuba's C++ render loop and traces plain
+        rays: the same samples, sampler dimensions and cost as ``path``.
+        With them, a Python render loop of the same structure generates the
+        camera rays (pixel centres or jittered, see ``jitter``). The C++ loop
+        scales camera-ray differentials by :math:`1/\sqrt{\text{spp}}` before
+        calling ``sample()``; ``sample()`` undoes that, so calling it from
+        either loop gives the same partials.
+
+        .. warning::
+            Polarized variants are not supported, nor differentiable
+            rendering (``render_forward``/``render_backward``) with
+            differentials.
+
+        .. tab-set-code::
+
+            .. code-block:: xml
+
+                <integrator type="ellipse_path">
+                    <integer name="max_depth" value="8"/>
+                </integrator>
+
+            .. code-block:: python
+
+                'type': 'ellipse_path',
+                'max_depth': 8
+        """
+
+        def __init__(self, props):
+            mi.SamplingIntegrator.__init__(self, props)
+            if mi.is_polarized:
+                raise RuntimeError("ellipse_path: polarized variants are not supported; "
+                                   "use an rgb, mono or spectral variant.")
+            max_depth = int(props.get("max_depth", -1))
+            if max_depth < -1:
+                raise ValueError('ellipse_path: "max_depth" must be set to -1 (infinite) '
+                                 "or a value >= 0")
+            self.max_depth = 0xFFFFFFFF if max_depth == -1 else max_depth
+            self.rr_depth = int(props.get("rr_depth", 5))
+            if self.rr_depth <= 0:
+                raise ValueError('ellipse_path: "rr_depth" must be set to a value greater '
+                                 "than zero!")
+            self.differentials = _choice(props, "differentials", "auto", DIFFERENTIAL_MODES)
+            self.offset = _number(props, "offset", DEFAULT_OFFSET, 0.0, 16.0)
+            self.jitter = bool(props["jitter"]) if "jitter" in props else None
+            self.spp_exponent = _number(props, "spp_exponent", DEFAULT_SPP_EXPONENT, 0.0, 1.0)
+            self.rough = _choice(props, "rough", "glossy", ROUGH_MODES)
+            self.footprint_aovs = bool(props.get("footprint_aovs", False))
+            self._axis = None      # camera axis of the sensor being rendered
+            self._near_clip = 0.0  # ... and its near-clip distance
+            self._gate = {}        # scene id -> footprint textures
+
+        # ------------------------------------------------------------ set-up
+        def aov_names(self):
+            return list(AOV_NAMES) if self.footprint_aovs else []
+
+        def footprint_textures(self, scene):
+            """Footprint-needing textures of ``scene`` with their shapes
+            (cached per scene; see :func:`footprint_textures`)."""
+            key = id(scene)
+            entry = self._gate.get(key)
+            if entry is None or entry[0] is not scene:
+                entry = (scene, footprint_textures(scene))
+                self._gate = {key: entry}      # keep only the last scene alive
+            return entry[1]
+
+        def _aov_pairs(self, scene):
+            """(texture, shape) for every footprint texture that reports
+            ``footprint_info``, once per shape using it."""
+            pairs = []
+            for tex, shapes in self.footprint_textures(scene):
+                if hasattr(tex, "footprint_info"):
+                    pairs.extend((tex, shape) for shape in shapes)
+            return pairs
+
+        def traces_differentials(self, scene):
+            """Whether rendering ``scene`` traces ray differentials."""
+            if self.differentials != "auto":
+                return self.differentials == "on"
+            return len(self.footprint_textures(scene)) > 0
+
+        # ------------------------------------------------------------ render
+        def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+            if isinstance(sensor, int):
+                sensor = scene.sensors()[sensor]
+            if not self.traces_differentials(scene):
+                # Plain rays: Mitsuba's own render loop, exactly as for `path`.
+                return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp,
+                                                    develop, evaluate)
+            with dr.suspend_grad():
+                return self._render_differentials(scene, sensor, seed, spp,
+                                                  develop, evaluate)
+
+        def _prepare(self, sensor, seed, spp):
+            film = sensor.film()
+            sampler = sensor.sampler().clone()
+            if spp != 0:
+                sampler.set_sample_count(spp)
+            spp = sampler.sample_count()
+            if dr.is_jit_v(mi.Float):
+                sampler.set_samples_per_wavefront(spp)
+            film_size = film.crop_size()
+            if film.sample_border():
+                film_size += 2 * film.rfilter().border_size()
+            film.prepare(self.aov_names())
+            return film, sampler, spp, film_size
+
+        def _camera_ray(self, sensor, sampler, pixel, jitter):
+            """Camera ray (per-pixel differentials) through ``pixel`` + offset
+            in the pixel (jittered or the centre); returns (ray, weight, pos)."""
+            film = sensor.film()
+            pos = pixel + (sampler.next_2d() if jitter else mi.Vector2f(0.5))
+            scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
+            offset = -mi.ScalarVector2f(film.crop_offset()) * scale
+            time = sensor.shutter_open()
+            if sensor.shutter_open_time() > 0:
+                time += sampler.next_1d() * sensor.shutter_open_time()
+            wavelength_sample = sampler.next_1d() if mi.is_spectral else mi.Float(0.0)
+            aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+            ray, weight = sensor.sample_ray_differential(
+                time, wavelength_sample, dr.fma(pos, scale, offset), aperture)
+            return ray, weight, pos
+
+        def _render_differentials(self, scene, sensor, seed, spp, develop, evaluate):
+            film, sampler, spp, film_size = self._prepare(sensor, seed, spp)
+            jitter = self.jitter if self.jitter is not None else spp > 1
+            rfilter = film.rfilter()
+            border = rfilter.border_size() if film.sample_border() else 0
+            self._set_camera(sensor)
+            block = film.create_block()
+            if dr.is_jit_v(mi.Float):
+                count = dr.prod(film_size) * spp
+                if count > 2**32:
+                    raise RuntimeError(f"render(): {count} samples exceed 2^32; render "
+                                       "with fewer samples per pixel or in passes.")
+                sampler.seed(seed, count)
+                idx = dr.arange(mi.UInt32, count) // dr.opaque(mi.UInt32, spp)
+                pixel = mi.Vector2i()
+                pixel.y = mi.Int32(idx // film_size[0])
+                pixel.x = mi.Int32(idx) - pixel.y * film_size[0]
+                pixel += mi.Vector2i(film.crop_offset()) - border
+                block.set_coalesce(block.coalesce() and spp >= 4)
+                self._render_wavefront(scene, sensor, sampler, block, film,
+                                       mi.Vector2f(pixel), jitter, rfilter)
+            else:
+                # Scalar variants: one sample at a time (small tests only).
+                ox, oy = film.crop_offset()
+                for j in range(film_size[1]):
+                    for i in range(film_size[0]):
+                        sampler.seed(mi.sample_tea_32(int(seed), j * film_size[0] + i)[0])
+                        pixel = mi.Vector2f(i + ox - border, j + oy - border)
+                        for _ in range(spp):
+                            self._render_wavefront(scene, sensor, sampler, block, film,
+                                                   pixel, jitter, rfilter)
+                            sampler.advance()
+            film.put_block(block)
+            if not develop:
+                return mi.TensorXf()
+            image = film.develop()
+            if evaluate:
+                dr.eval(image)
+            return image
+
+        def _render_wavefront(self, scene, sensor, sampler, block, film, pixel, jitter,
+                              rfilter):
+            ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter)
+            L, valid, aovs = self._sample(scene, sampler, ray, mi.Bool(True),
+                                          differentials=True, diff_scale=1.0)
+            # With a box filter, splat at the pixel (as Mitsuba's AD loop does).
+            splat = pixel if rfilter.is_box_filter() else pos
+            alpha = dr.select(valid, mi.Float(1.0), mi.Float(0.0))
+            value = L * weight
+            if mi.has_flag(film.flags(), mi.FilmFlags.Special):
+                values = film.prepare_sample(value, ray.wavelengths, block.channel_count(),
+                                             weight=1.0, alpha=alpha)
+                block.put(splat, values)
+                return
+            if mi.is_spectral:
+                rgb = mi.spectrum_to_srgb(value, ray.wavelengths)
+            elif mi.is_monochromatic:
+                rgb = mi.Color3f(value.x)
+            else:
+                rgb = value
+            head = [rgb.x, rgb.y, rgb.z]
+            if mi.has_flag(film.flags(), mi.FilmFlags.Alpha):
+                head.append(alpha)
+            block.put(splat, head + [mi.Float(1.0)] + list(aovs))
+
+        def _set_camera(self, sensor):
+            """Remember the optical axis: the image plane of a projective
+            camera is perpendicular to it, which makes its offset rays exact."""
+            if isinstance(sensor, mi.ProjectiveCamera):
+                self._axis = dr.normalize(sensor.world_transform() @ mi.Vector3f(0, 0, 1))
+                self._near_clip = float(sensor.near_clip())
+            else:
+                self._axis = None
+                self._near_clip = 0.0
+
+        # ------------------------------------------------------------ sample
+        def _camera_differentials(self, ray, diff_scale):
+            """Per-pixel differentials of a camera ray whose own are scaled
+            by 1/diff_scale, directions parametrised on the image plane
+            (axis . D = 1): for projective cameras D(x) is then linear in the
+            pixel position, so offset rays are the exact camera rays."""
+            axis = self._axis if self._axis is not None else mi.Vector3f(ray.d)
+            d_x = dr.fma(ray.d_x - ray.d, diff_scale, ray.d)
+            d_y = dr.fma(ray.d_y - ray.d, diff_scale, ray.d)
+            k = dr.rcp(dr.dot(axis, ray.d))
+            fp = Differentials()
+            fp.dO_x = mi.Vector3f(ray.o_x - ray.o) * diff_scale
+            fp.dO_y = mi.Vector3f(ray.o_y - ray.o) * diff_scale
+            fp.dD_x = mi.Vector3f(d_x * dr.rcp(dr.dot(axis, d_x)) - ray.d * k)
+            fp.dD_y = mi.Vector3f(d_y * dr.rcp(dr.dot(axis, d_y)) - ray.d * k)
+            fp.scale = mi.Float(k)
+            # Mitsuba's projective cameras start rays on the near-clip plane
+            # but keep o_x = o: the lines through the lens (the pixel's true
+            # neighbours) begin near_clip (in image-plane units) earlier.
+            fp.lead = mi.Float(self._near_clip)
+            fp.ok = mi.Bool(True)
+            fp.diffuse = mi.Bool(False)
+            return fp
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            """``SamplingIntegrator.sample``: ``ray`` carries differentials
+            scaled by 1/sqrt(spp), as Mitsuba's C++ render loop passes them.
+            The camera axis is that of the sensor last rendered (or the
+            scene's first sensor)."""
+            diff = self.traces_differentials(scene) and bool(ray.has_differentials)
+            if diff and self._axis is None and len(scene.sensors()) > 0:
+                self._set_camera(scene.sensors()[0])
+            scale = math.sqrt(sampler.sample_count())
+            return self._sample(scene, sampler, ray, mi.Bool(active),
+                                differentials=diff, diff_scale=scale)
+
+        def _sample(self, scene, sampler, ray, active, differentials, diff_scale):
+            """Radiance along ``ray``; ``differentials``: trace them (a
+            Python-level switch), ``diff_scale``: factor that makes the ray's
+            differentials per pixel."""
+            if self.max_depth == 0:
+                return mi.Spectrum(0.0), mi.Bool(False), [mi.Float(0.0)] * len(self.aov_names())
+            return self._sample_loop(scene, sampler, ray, active, differentials, diff_scale)
+
+        @dr.syntax
+        def _sample_loop(self, scene, sampler, ray_, active, differentials, diff_scale):
+            aov_count = len(self.aov_names())
+
+            # --------------------- Configure loop state ----------------------
+            ray = mi.Ray3f(ray_)                                  # Current ray
+            throughput = mi.Spectrum(1.0)                         # Path throughput weight
+            result = mi.Spectrum(0.0)                             # Radiance accumulator
+            eta = mi.Float(1.0)                                   # IOR scaling of throughput
+            depth = mi.UInt32(0)                                  # Depth of current vertex
+            active = mi.Bool(active)                              # Active SIMD lanes
+            # If hide_emitters is false, the environment emitter is visible
+            valid_ray = mi.Bool((not self.hide_emitters) and scene.environment() is not None)
+            prev_si = dr.zeros(mi.Interaction3f)                  # Previous vertex
+            prev_bsdf_pdf = mi.Float(1.0)                         # BSDF pdf at prev. vertex
+            prev_bsdf_delta = mi.Bool(True)                       # ... was it a Dirac delta?
+            bsdf_ctx = mi.BSDFContext()
+
+            # Differentials are a Python-level switch: without them the traced
+            # loop is exactly `path`'s.
+            diff = bool(differentials)
+            jit = dr.is_jit_v(mi.Float)
+            rough_camera = diff and self.rough != "none"
+            aovs_on = diff and aov_count > 0
+            ray_flags = mi.RayFlags.All | mi.RayFlags.dNSdUV if diff else mi.RayFlags.All
+            fp_scale = float(sampler.sample_count()) ** -self.spp_exponent if diff else 1.0
+            fp = self._camera_differentials(ray_, diff_scale) if diff else None
+            if dr.hint(rough_camera, mode="scalar"):
+                cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x) * dr.rcp(fp.scale), dr.norm(fp.dO_x))
+            aov = [mi.Float(0.0) for _ in range(aov_count)]       # Footprint AOVs
+            aov_done = mi.Bool(False) if aovs_on else None        # ... already written?
+            aov_pairs = self._aov_pairs(scene) if aovs_on else []
+
+            # First bounce is coherent
+            pi = scene.ray_intersect_preliminary(ray, coherent=True, active=active)
+
+            # ---------------------- Hide area emitters ----------------------
+            if dr.hint(self.hide_emitters and (jit or pi.is_valid()), mode="scalar"):
+                # Did we hit an area emitter? If so, skip all area emitters along this ray
+                skip = pi.is_valid() & (pi.shape.emitter() != None) & active  # noqa: E711
+                si_skip = pi.compute_surface_interaction(ray, mi.RayFlags.Minimal, skip)
+                pi_after = self.skip_area_emitters(scene, si_skip.spawn_ray(ray.d), True, skip)
+                pi = dr.select(skip, pi_after, pi)
+
+            # (aov_pairs holds textures: as loop state Dr.Jit would traverse
+            # their texel buffers)
+            while dr.hint(active, max_iterations=self.max_depth, label="ellipse_path",
+                          exclude=[aov_pairs]):
+                si = pi.compute_surface_interaction(ray, ray_flags)
+
+                # ------------------- Pixel footprint at the hit -------------------
+                if dr.hint(diff, mode="scalar"):
+                    # Offset rays only at the primary hit; later the derivative.
+                    s = dr.select(depth == 0, self.offset, 0.0)
+                    d_in = mi.Vector3f(ray.d)                     # Incoming unit direction
+                    D = d_in * fp.scale
+                    # Ray parameter from the geometry (si.t is relative to the
+                    # skipping ray after hidden emitters)
+                    tau = dr.fma(dr.dot(si.p - ray.o, d_in), dr.rcp(fp.scale), fp.lead)
+                    dp_x = _transfer(si.n, D, tau, fp.dO_x, fp.dD_x, 0.0)
+                    dp_y = _transfer(si.n, D, tau, fp.dO_y, fp.dD_y, 0.0)
+                    duv_x = _uv_partials(si, dp_x)
+                    duv_y = _uv_partials(si, dp_y)
+                    if dr.hint(self.offset > 0, mode="scalar"):
+                        tex_x = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_x, fp.dD_x, s))
+                        tex_y = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_y, fp.dD_y, s))
+                    else:
+                        tex_x, tex_y = duv_x, duv_y
+                    if dr.hint(rough_camera, mode="scalar"):
+                        # pbrt-v4: as if the camera saw the point directly.
+                        cam_x, cam_y = _camera_partials(si, *cam, self._axis)
+                        tex_x = dr.select(fp.ok, tex_x, cam_x)
+                        tex_y = dr.select(fp.ok, tex_y, cam_y)
+                        if dr.hint(self.rough == "glossy", mode="scalar"):
+                            fp_ok = _not(fp.diffuse) & si.is_valid()
+                        else:
+                            fp_ok = si.is_valid()
+                    else:
+                        fp_ok = fp.ok & si.is_valid()
+                    si.duv_dx = dr.select(fp_ok, tex_x * fp_scale, mi.Vector2f(0.0))
+                    si.duv_dy = dr.select(fp_ok, tex_y * fp_scale, mi.Vector2f(0.0))
+
+                    if dr.hint(aovs_on, mode="scalar"):
+                        for tex, shape in aov_pairs:
+                            here = (active & fp_ok & _not(aov_done)
+                                    & (si.shape == mi.ShapePtr(shape)))
+                            info = tex.footprint_info(si, here)
+                            for c in range(aov_count):
+                                aov[c] = dr.select(here, mi.Float(info[c]), aov[c])
+                            aov_done |= here
+
+                # ---------------------- Direct emission ----------------------
+                # (In scalar variants only if an emitter was hit: no null calls.)
+                if dr.hint(jit or si.emitter(scene) is not None, mode="scalar"):
+                    ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
+                    # (select: scalar variants ignore the mask)
+                    em_pdf = dr.select(prev_bsdf_delta, 0.0, scene.pdf_emitter_direction(
+                        prev_si, ds, _not(prev_bsdf_delta)))
+                    mis_bsdf = _mis_weight(prev_bsdf_pdf, em_pdf)
+                    em_val = ds.emitter.eval(si, prev_bsdf_pdf > 0.0)
+                    result = dr.fma(throughput, em_val * mis_bsdf, result)
+
+                # Continue tracing the path at this point?
+                active_next = (depth + 1 < self.max_depth) & si.is_valid()
+
+                # Scalar variants stop here at the end of a path (JIT variants
+                # run the rest masked, as `path` does).
+                if dr.hint(jit or active_next, mode="scalar"):
+                    bsdf = si.bsdf(ray)
+
+                    # ---------------------- Emitter sampling ----------------------
+                    active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                    ds, em_weight = scene.sample_emitter_direction(
+                        si, sampler.next_2d(), True, active_em)
+                    active_em &= ds.pdf != 0.0
+                    wo = si.to_local(ds.d)
+
+                    # ------ Evaluate BSDF * cos(theta) and sample direction -------
+                    sample_1 = sampler.next_1d()
+                    sample_2 = sampler.next_2d()
+                    bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
+                        bsdf_ctx, si, wo, sample_1, sample_2, active)
+
+                    # --------------- Emitter sampling contribution ----------------
+                    mis_em = dr.select(ds.delta, 1.0, _mis_weight(ds.pdf, bsdf_pdf))
+                    result = dr.select(active_em,
+                                       dr.fma(throughput, bsdf_val * em_weight * mis_em, result),
+                                       result)
+
+                    # ---------------------- BSDF sampling ----------------------
+                    wo_world = si.to_world(bsdf_sample.wo)
+                    ray = si.spawn_ray(wo_world)
+
+                    # ----------- Differentials through specular vertices -----------
+                    if dr.hint(diff, mode="scalar"):
+                        delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
+                        null = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)
+                        reflected = mi.has_flag(bsdf_sample.sampled_type,
+                                                mi.BSDFFlags.DeltaReflection)
+                        refracted = (mi.has_flag(bsdf_sample.sampled_type,
+                                                 mi.BSDFFlags.DeltaTransmission)
+                                     & (bsdf_sample.eta != 1.0))
+                        dd_in_x = (fp.dD_x - d_in * dr.dot(d_in, fp.dD_x)) * dr.rcp(fp.scale)
+                        dd_in_y = (fp.dD_y - d_in * dr.dot(d_in, fp.dD_y)) * dr.rcp(fp.scale)
+                        n_sh = si.sh_frame.n
+                        dn_x = si.dn_du * duv_x.x + si.dn_dv * duv_x.y
+                        dn_y = si.dn_du * duv_y.x + si.dn_dv * duv_y.y
+                        eta_rel = dr.rcp(bsdf_sample.eta)
+                        fp.dD_x = _scatter_delta(d_in, dd_in_x, n_sh, dn_x, wo_world, eta_rel,
+                                                 reflected, refracted)
+                        fp.dD_y = _scatter_delta(d_in, dd_in_y, n_sh, dn_y, wo_world, eta_rel,
+                                                 reflected, refracted)
+                        fp.dO_x, fp.dO_y = dp_x, dp_y
+                        fp.scale = mi.Float(1.0)
+                        fp.lead = mi.Float(0.0)
+                        fp.ok &= delta | null
+                        fp.diffuse |= mi.has_flag(bsdf_sample.sampled_type,
+                                                  mi.BSDFFlags.Diffuse)
+
+                    # ------ Update loop variables based on current interaction ------
+                    throughput *= bsdf_weight
+                    eta *= bsdf_sample.eta
+                    valid_ray |= (active & si.is_valid()
+                                  & _not(mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)))
+
+                    # Information about the current vertex needed by the next iteration
+                    prev_si = mi.Interaction3f(si)
+                    prev_bsdf_pdf = bsdf_sample.pdf
+                    prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
+
+                    # -------------------- Stopping criterion ---------------------
+                    depth = dr.select(si.is_valid(), depth + 1, depth)
+                    throughput_max = dr.max(mi.unpolarized_spectrum(throughput))
+                    rr_prob = dr.minimum(throughput_max * dr.square(eta), 0.95)
+                    rr_active = depth >= self.rr_depth
+                    rr_continue = sampler.next_1d() < rr_prob
+                    throughput = dr.select(rr_active, throughput * dr.rcp(dr.detach(rr_prob)),
+                                           throughput)
+                    active = active_next & (_not(rr_active) | rr_continue) & (throughput_max != 0.0)
+
+                    pi = scene.ray_intersect_preliminary(ray, coherent=False, active=active)
+
+                else:
+                    valid_ray |= active & si.is_valid()
+                    active = False
+
+            return dr.select(valid_ray, result, 0.0), valid_ray, aov
+
+        def to_string(self):
+            depth = -1 if self.max_depth == 0xFFFFFFFF else self.max_depth
+            return (f"EllipsePathIntegrator[max_depth={depth}, rr_depth={self.rr_depth}, "
+                    f"hide_emitters={self.hide_emitters}, differentials={self.differentials}, "
+                    f"offset={self.offset:g}, jitter={self.jitter}, "
+                    f"spp_exponent={self.spp_exponent:g}, rough={self.rough}, "
+                    f"footprint_aovs={self.footprint_aovs}]")
+
+    return EllipsePathIntegrator
+
+
+def _camera_partials(si, cam_o, cam_dd, cam_do, axis):
+    """pbrt-v4's camera approximation of the footprint at ``si``: the ray from
+    the camera origin to the point, with the per-pixel direction (and origin)
+    change of the camera, transferred to the tangent plane."""
+    v = si.p - cam_o
+    dist = dr.norm(v)
+    d = v * dr.rcp(dist)
+    up = mi.Vector3f(0, 0, 1) if axis is None else axis
+    e1 = dr.normalize(dr.cross(d, up))
+    e1 = dr.select(dr.isfinite(e1.x), e1, mi.coordinate_system(d)[0])
+    e2 = dr.cross(d, e1)
+    out = []
+    for e in (e1, e2):
+        dp = _transfer(si.n, d, dist, e * cam_do, e * cam_dd, 0.0)
+        out.append(_uv_partials(si, dp))
+    return out
+
+
+_classes = {}
 
 
 def register():
-    pass
+    """Register ``ellipse_path`` for the active variant (idempotent)."""
+    variant = mi.variant()
+    if variant not in _classes:
+        _classes[variant] = _define_class()
+    cls = _classes[variant]
+    mi.register_integrator("ellipse_path", lambda props: cls(props))
+    return cls
+
+
+if mi.variant() is not None:
+    register()

@@ -1,0 +1,482 @@
+"""The accuracy-vs-time benchmark (``mi-ellipse bench``).
+
+Command lines (from the repository root)::
+
+    mi-ellipse bench --quick --out out/bench        # <= 3 minutes on 2 cores
+    mi-ellipse bench --out docs                      # the full run, <= 20 minutes
+
+For every method — Mitsuba's ``bitmap`` nearest and bilinear supersampled at
+1…256 spp (the price of accuracy by supersampling), and each ``ellipse_bitmap``
+filter type at 1, 4, 16 spp plus a few settings of ``radius``,
+``max_eccentricity`` and ``max_minor_texels`` — it measures the render time
+(median of 3 renders after a warm-up render; one scene configuration loaded at
+a time, the sample count and seed changed through ``mi.render``) and the error
+against two cached converged references (:mod:`mi_ellipse.reference`):
+
+* ``box``: what the box-filtered film converges to. The fair comparison:
+  supersampling converges to it, and it is what a pixel "really" shows.
+* ``gaussian(radius=r,alpha=a)``: the EWA kernel in screen space. Error
+  against it is the error of the filtering alone, without the difference
+  between EWA's Gaussian and the box pixel (supersampling does not converge
+  to it, so it is no target for the ``bitmap`` runs).
+
+Writes ``bench.json`` (a list of records: ``scene``, ``method``,
+``settings``, ``spp``, ``seconds``, ``rmse``, ``flip``, ``reference``, and
+``seconds_spread`` = [min, max] of the timed renders), ``bench.md`` (tables,
+the equal-error speed-up, the targets of issue 5) and ``accuracy_vs_time.png``.
+"""
+from __future__ import annotations
+
+import datetime
+import gc
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .metrics import equal_error, flip, pareto_front, rmse
+from .reference import BOX, ReferenceSpec, gaussian_name, get_reference
+from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneError, SceneFile,
+                     builtin_twin, load_scene, plugins_available, render_timed)
+
+__all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "run_bench", "root_message",
+           "release_scenes",
+           "DEFAULT_ALPHA", "SETTING_KEYS"]
+
+#: ``alpha`` of ellipse_bitmap when a scene does not set it (the plugin's default).
+DEFAULT_ALPHA = 2.0
+#: The ellipse_bitmap settings the benchmark varies (scene ``<default>`` names).
+SETTING_KEYS = ("radius", "max_eccentricity", "max_minor_texels")
+REPEATS = 3  # timed renders per point, after one warm-up render
+
+
+@dataclass(frozen=True)
+class Method:
+    """A texture plugin and filter type (``bitmap:bilinear``,
+    ``ellipse_bitmap:ewa``) with the settings that differ from the scene's."""
+    name: str
+    settings: Tuple[Tuple[str, float], ...] = ()
+
+    @property
+    def plugin(self) -> str:
+        return self.name.split(":")[0]
+
+    @property
+    def filter_type(self) -> str:
+        return self.name.split(":")[1]
+
+    @property
+    def builtin(self) -> bool:
+        return self.plugin == "bitmap"
+
+
+def parse_method(text: str) -> Method:
+    """``bitmap:<nearest|bilinear>`` or ``ellipse_bitmap:<filter type>``."""
+    plugin, _, ft = text.partition(":")
+    legal = {"bitmap": BUILTIN_FILTERS, ELLIPSE_TEXTURE: ELLIPSE_FILTERS}
+    if plugin not in legal or ft not in legal[plugin]:
+        options = [f"bitmap:{f}" for f in BUILTIN_FILTERS] + \
+                  [f"{ELLIPSE_TEXTURE}:{f}" for f in ELLIPSE_FILTERS]
+        raise ValueError(f"unknown method '{text}', must be one of: {', '.join(options)}")
+    return Method(text)
+
+
+@dataclass
+class Plan:
+    """What a benchmark run measures."""
+    builtin_spp: Tuple[int, ...]
+    ours_spp: Tuple[int, ...]
+    # (filter type, setting, values, spp): one-at-a-time sweeps around the defaults.
+    sweeps: Tuple[Tuple[str, str, Tuple[float, ...], Tuple[int, ...]], ...]
+    reference: ReferenceSpec
+    scenes: Tuple[str, ...] = ("plane.xml",)
+
+    def limit(self, max_spp: Optional[int] = None, ref_spp: Optional[int] = None) -> "Plan":
+        """A smaller plan (tests, trials): spp counts capped, a cheaper reference."""
+        plan = self
+        if max_spp is not None:
+            cap = lambda xs: tuple(s for s in xs if s <= max_spp) or (min(xs),)
+            plan = replace(plan, builtin_spp=cap(plan.builtin_spp), ours_spp=cap(plan.ours_spp),
+                           sweeps=tuple((f, k, v, cap(s)) for f, k, v, s in plan.sweeps))
+        if ref_spp is not None:
+            k = plan.reference.supersample
+            while k > 1 and ref_spp < 2 * k * k:
+                k //= 2
+            plan = replace(plan, reference=ReferenceSpec(spp=ref_spp, supersample=k))
+        return plan
+
+
+QUICK = Plan(
+    builtin_spp=(1, 4, 16, 64, 256),
+    ours_spp=(1, 4, 16),
+    sweeps=(("ewa", "radius", (0.7, 0.8, 1.0), (1,)),
+            ("ewa", "max_eccentricity", (16.0,), (1,))),
+    reference=ReferenceSpec(spp=4096, supersample=8),
+)
+FULL = Plan(
+    builtin_spp=(1, 2, 4, 8, 16, 32, 64, 128, 256),
+    ours_spp=(1, 4, 16),
+    sweeps=(("ewa", "radius", (0.35, 0.7, 0.8, 0.9, 1.0), (1, 4, 16)),
+            ("ewa", "max_eccentricity", (4.0, 16.0, 32.0), (1, 4)),
+            ("ewa", "max_minor_texels", (0.5, 2.0, 4.0), (1, 4)),
+            ("anisotropic", "max_eccentricity", (4.0, 16.0), (1,))),
+    reference=ReferenceSpec(spp=16384, supersample=8),
+    scenes=("plane.xml", "zoneplate.xml", "tunnel.xml", "mirror.xml"),
+)
+
+
+def _settings_of(scene: SceneFile, params: Mapping[str, str], method: Method) -> Dict[str, float]:
+    """The full ellipse settings a run uses (scene defaults + overrides)."""
+    if method.builtin:
+        return {}
+    values = {**scene.defaults, **params, **{k: str(v) for k, v in method.settings}}
+    return {k: float(values[k]) for k in SETTING_KEYS if k in values}
+
+
+def _gaussian_of(scene: SceneFile, params: Mapping[str, str], settings: Mapping[str, float]
+                 ) -> str:
+    values = {**scene.defaults, **params}
+    radius = settings.get("radius", float(values.get("radius", 0.5)))
+    alpha = float(values.get("alpha", DEFAULT_ALPHA))
+    return gaussian_name(radius, alpha)
+
+
+def scene_for(scene: SceneFile, method: Method, params: Mapping[str, str]
+              ) -> Tuple[SceneFile, Dict[str, str]]:
+    """The scene file and parameters that render ``method``."""
+    if method.builtin:
+        target = builtin_twin(scene) if scene.uses_ellipse else scene
+    else:
+        if not scene.uses_ellipse:
+            raise SceneError(f"scene '{scene.path}' has no {ELLIPSE_TEXTURE} texture; "
+                             f"method {method.name} needs one")
+        target = scene
+    p = {k: v for k, v in params.items() if k in target.defaults}
+    p.update({k: str(v) for k, v in method.settings})
+    if "filter_type" not in target.defaults:
+        raise SceneError(f"scene '{scene.path}' declares no 'filter_type' parameter; the "
+                         "benchmark switches filters through it")
+    p["filter_type"] = method.filter_type
+    return target, p
+
+
+def measure(mi_scene, spp: int, refs: Mapping[str, np.ndarray], repeats: int = REPEATS
+            ) -> Tuple[Dict[str, Tuple[float, float]], float, Tuple[float, float], np.ndarray]:
+    """Time ``repeats`` renders (after a warm-up) and score them against ``refs``.
+
+    Returns ({reference: (rmse, flip)} averaged over the renders, median
+    seconds, (min, max) seconds, the first image).
+    """
+    images, times = render_timed(mi_scene, spp, seeds=list(range(1, repeats + 1)))
+    scores = {}
+    for name, ref in refs.items():
+        per = []
+        for k, img in enumerate(images):
+            if k and np.array_equal(img, images[0]):  # deterministic (pixel centres)
+                per.append(per[0])
+            else:
+                per.append((rmse(img, ref), flip(img, ref)))
+        scores[name] = (float(np.mean([p[0] for p in per])), float(np.mean([p[1] for p in per])))
+    return scores, statistics.median(times), (min(times), max(times)), images[0]
+
+
+def root_message(e: BaseException) -> str:
+    """``Type: message`` of the innermost cause (Mitsuba wraps Python errors
+    raised while tracing in "... (see above)")."""
+    while e.__cause__ is not None:
+        e = e.__cause__
+    return f"{type(e).__name__}: {e}"
+
+
+def release_scenes() -> None:
+    """Collect unreachable scenes now, before the next one loads: a scene kept
+    alive by a reference cycle (Python plugins make them) would still take part
+    in every scene's emitter dispatch and change the kernels being timed.
+    Callers drop their own references first (``del scene``)."""
+    import drjit as dr
+    gc.collect()
+    dr.sync_thread()
+
+
+def methods_of(plan: Plan, scene: SceneFile, only: Optional[Sequence[Method]] = None,
+               ours: bool = True) -> List[Tuple[Method, Tuple[int, ...]]]:
+    """(method, spp counts) to run on ``scene``, in the order they run."""
+    runs = []
+    for ft in BUILTIN_FILTERS:
+        runs.append((Method(f"bitmap:{ft}"), plan.builtin_spp))
+    if ours and scene.uses_ellipse:
+        for ft in ELLIPSE_FILTERS:
+            runs.append((Method(f"{ELLIPSE_TEXTURE}:{ft}"), plan.ours_spp))
+        declared = scene.defaults
+        for ft, key, values, spp in plan.sweeps:
+            if key not in declared:
+                continue
+            for v in values:
+                if float(declared[key]) != float(v):
+                    runs.append((Method(f"{ELLIPSE_TEXTURE}:{ft}", ((key, float(v)),)), spp))
+    if only is not None:
+        names = {m.name for m in only}
+        runs = [(m, s) for m, s in runs if m.name in names]
+    return runs
+
+
+def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping[str, str] = {},
+              methods: Optional[Sequence[Method]] = None, cache_dir: Optional[Path] = None,
+              progress: bool = True, command: str = "", log=print) -> List[dict]:
+    """Run ``plan`` on ``scenes``; write bench.json, bench.md, accuracy_vs_time.png."""
+    import mitsuba as mi
+    from tqdm import tqdm
+    from .figures import accuracy_vs_time
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    records: List[dict] = []
+    notes: List[str] = []
+    ref_info: List[dict] = []
+    scene_files = [SceneFile.read(p) for p in scenes]
+    todo = []
+    for sf in scene_files:
+        p = sf.params(params)
+        missing = plugins_available(sf) if sf.uses_ellipse else []
+        ours = not missing
+        if missing:
+            notes.append(f"{sf.name}: {', '.join(missing)} not available in variant "
+                         f"{mi.variant()}; only Mitsuba's bitmap was measured.")
+            log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
+        todo.append((sf, p, methods_of(plan, sf, methods, ours=ours)))
+    total = sum(len(s) for _, _, runs in todo for _, s in runs)
+    bar = tqdm(total=total, desc="bench", unit="run", disable=not progress, dynamic_ncols=True)
+    for sf, p, runs in todo:
+        ref = get_reference(sf, p, plan.reference, cache_dir, progress=progress)
+        kinds = {BOX}
+        for m, _ in runs:
+            kinds.add(_gaussian_of(sf, p, _settings_of(sf, p, m)))
+        ref_images = {k: ref.image(k) for k in sorted(kinds)}
+        ref_info.append({"scene": sf.name, "spp": ref.spp, "supersample": ref.k,
+                         "path": str(ref.path), "seconds": ref.seconds, "cached": ref.cached,
+                         "convergence": {k: ref.convergence(k) for k in sorted(kinds)}})
+        for method, spps in runs:
+            target, tp = scene_for(sf, method, p)
+            settings = _settings_of(sf, p, method)
+            gauss = _gaussian_of(sf, p, settings)
+            refs = {BOX: ref_images[BOX], gauss: ref_images[gauss]}
+            bar.set_postfix_str(f"{sf.name} {method.name} {dict(method.settings) or ''}")
+            mi_scene = None
+            try:
+                mi_scene = load_scene(target, tp)
+                for spp in spps:
+                    scores, sec, spread, _ = measure(mi_scene, spp, refs)
+                    for ref_name, (e, f) in scores.items():
+                        records.append({"scene": sf.name, "method": method.name,
+                                        "settings": settings, "spp": spp, "seconds": sec,
+                                        "rmse": e, "flip": f, "reference": ref_name,
+                                        "seconds_spread": list(spread)})
+                    bar.update(1)
+            except Exception as e:  # one broken method must not lose the others
+                notes.append(f"{sf.name}: {method.name} {dict(method.settings) or ''} failed: "
+                             f"{root_message(e)}")
+                log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
+            del mi_scene
+            release_scenes()
+    bar.close()
+    elapsed = time.perf_counter() - t_start
+
+    (out_dir / "bench.json").write_text(json.dumps(records, indent=1))
+    defaults = _default_settings(scene_files[0])
+    accuracy_vs_time(records, out_dir / "accuracy_vs_time.png", defaults=defaults,
+                     title=f"Error vs render time, {mi.variant()}, {_machine()}")
+    md = bench_markdown(records, ref_info, notes, plan, command, elapsed,
+                        {sf.name: _default_settings(sf) for sf in scene_files})
+    (out_dir / "bench.md").write_text(md)
+    return records
+
+
+def _default_settings(sf: SceneFile) -> Dict[str, float]:
+    d = sf.defaults
+    return {k: float(d[k]) for k in SETTING_KEYS if k in d}
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cpu}, {n} cores"
+
+
+def _fmt_s(s: float) -> str:
+    return f"{s * 1e3:.1f} ms" if s < 1 else f"{s:.2f} s"
+
+
+def _pick(records, **kw):
+    return [r for r in records if all(r.get(k) == v for k, v in kw.items())]
+
+
+def equal_error_summary(records: Sequence[dict], scene: str, settings: Mapping[str, float]
+                        ) -> Optional[dict]:
+    """EWA with ``settings`` at 1 spp against the ``bitmap:bilinear`` spp curve,
+    both against the box reference (the one supersampling converges to)."""
+    ewa = [r for r in _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1,
+                            reference=BOX) if r["settings"] == dict(settings)]
+    bil = sorted(_pick(records, scene=scene, method="bitmap:bilinear", reference=BOX),
+                 key=lambda r: r["spp"])
+    if not ewa or not bil:
+        return None
+    e = ewa[0]
+    eq = equal_error(e["rmse"], [r["spp"] for r in bil], [r["rmse"] for r in bil],
+                     [r["seconds"] for r in bil])
+    return {"ewa": e, "bilinear": bil, "match": eq, "ratio": eq["seconds"] / e["seconds"]}
+
+
+def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: float,
+                   defaults_by_scene: Mapping[str, Mapping[str, float]]) -> str:
+    import drjit as dr
+    import mitsuba as mi
+    llvm = ".".join(map(str, dr.detail.llvm_version() or ())) or "none"
+    lines = [
+        "# Accuracy vs render time",
+        "",
+        f"Command: `{command or 'mi-ellipse bench'}` — {elapsed:.0f} s in all.",
+        f"Machine: {_machine()}; Mitsuba {mi.__version__}, Dr.Jit {dr.__version__}, "
+        f"variant `{mi.variant()}`, LLVM {llvm}; "
+        f"{datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}.",
+        "",
+        "Times are the median of 3 renders after a warm-up render (spread [min–max]), "
+        "one scene loaded at a time; the films use a box pixel filter. RMSE is of linear "
+        "radiance over all pixels and channels; FLIP is LDR-FLIP of the sRGB images "
+        "(67 px/degree), both averaged over the 3 renders. `bitmap:*` is Mitsuba's "
+        "`bitmap` with `path` (jittered samples); `ellipse_bitmap:*` is ours with "
+        "`ellipse_path` (its default: rays through pixel centres at 1 spp).",
+        "",
+        "**References.** `box`: the box-filtered pixel, what supersampling converges to — "
+        "the fair target for every method. `gaussian(radius=r,alpha=a)`: the EWA kernel "
+        "w = exp(−a·d²/r²) − exp(−a) over pixel distance d < r in screen space — the "
+        "error of the texture filtering alone, without the box-vs-Gaussian difference "
+        "(supersampling does not converge to it). Both come from one render of Mitsuba's "
+        "`bitmap` (bilinear) and `path` on a film k× finer per axis; convergence is the "
+        "estimated RMSE of the reference itself (half the RMSE between two independent "
+        "halves).",
+        "",
+        f"Measured: Mitsuba's `bitmap` at {', '.join(map(str, plan.builtin_spp))} spp; each "
+        f"`ellipse_bitmap` filter type at {', '.join(map(str, plan.ours_spp))} spp with the "
+        "scene's settings"
+        + ("; one-at-a-time sweeps: " + "; ".join(
+            f"{ft} {key} ∈ {{{', '.join(f'{v:g}' for v in values)}}} at "
+            f"{', '.join(map(str, spp))} spp" for ft, key, values, spp in plan.sweeps)
+           if plan.sweeps else "") + ".",
+        "",
+        "| scene | reference spp | k | convergence (RMSE) | file |",
+        "|---|---|---|---|---|",
+    ]
+    for ri in ref_info:
+        conv = "; ".join(f"{k}: {v:.5f}" for k, v in ri["convergence"].items())
+        lines.append(f"| {ri['scene']} | {ri['spp']} | {ri['supersample']} | {conv} | "
+                     f"`{os.path.relpath(ri['path'])}` |")
+    for n in notes:
+        lines += ["", f"> Note: {n}"]
+    for scene in dict.fromkeys(r["scene"] for r in records):
+        defaults = defaults_by_scene.get(scene, {})
+        lines += ["", f"## {scene}", ""]
+        summary = equal_error_summary(records, scene, defaults)
+        lines += _summary_lines(records, scene, summary, defaults)
+        best = _best_ewa(records, scene)
+        if best is not None and best["settings"] != dict(defaults):
+            diff = {k: v for k, v in best["settings"].items() if defaults.get(k) != v}
+            sb = equal_error_summary(records, scene, best["settings"])
+            lines += ["", "Most accurate EWA setting measured at 1 spp ("
+                      + ", ".join(f"{k}={v:g}" for k, v in diff.items()) + "):"]
+            lines += _summary_lines(records, scene, sb, best["settings"], checks=False)
+        lines += ["", "| method | settings | spp | time [min–max] | RMSE box | FLIP box | "
+                      "RMSE gauss | FLIP gauss | gaussian reference |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        box = _pick(records, scene=scene, reference=BOX)
+        front = set(id(box[k]) for k in pareto_front([r["seconds"] for r in box],
+                                                      [r["rmse"] for r in box]))
+        for r in box:
+            g = [x for x in records if x["scene"] == scene and x["method"] == r["method"]
+                 and x["settings"] == r["settings"] and x["spp"] == r["spp"]
+                 and x["reference"] != BOX]
+            g = g[0] if g else None
+            diff = {k: v for k, v in r["settings"].items() if defaults.get(k) != v}
+            sets = ", ".join(f"{k}={v:g}" for k, v in diff.items()) or ("defaults" if
+                                                                      r["settings"] else "")
+            star = " ★" if id(r) in front else ""
+            lo, hi = r.get("seconds_spread", [r["seconds"]] * 2)
+            lines.append(
+                f"| {r['method']}{star} | {sets} | {r['spp']} | {_fmt_s(r['seconds'])} "
+                f"[{_fmt_s(lo)}–{_fmt_s(hi)}] | {r['rmse']:.5f} | {r['flip']:.4f} | "
+                + (f"{g['rmse']:.5f} | {g['flip']:.4f} | {g['reference']} |" if g else "| | |"))
+        lines += ["", "★: on the Pareto front (time, RMSE against box)."]
+    lines += ["", "Plot: `accuracy_vs_time.png` (log-log; dashed: Pareto front)."]
+    if defaults_by_scene:
+        d = next(iter(defaults_by_scene.values()))
+        lines += ["", "Ellipse settings \"defaults\": "
+                  + ", ".join(f"{k}={v:g}" for k, v in d.items()) + " (the scenes' <default>s)."]
+    return "\n".join(lines) + "\n"
+
+
+def _best_ewa(records, scene) -> Optional[dict]:
+    ewa = _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1, reference=BOX)
+    return min(ewa, key=lambda r: r["rmse"]) if ewa else None
+
+
+def _summary_lines(records, scene, summary, defaults, checks: bool = True) -> List[str]:
+    if summary is None:
+        return ["(No equal-error comparison: EWA at 1 spp or bitmap:bilinear missing.)"]
+    e, m = summary["ewa"], summary["match"]
+    bil = {r["spp"]: r for r in summary["bilinear"]}
+    ratio = summary["ratio"]
+    speed = f"{ratio:.1f}× faster" if ratio >= 1 else f"{1 / ratio:.1f}× slower"
+    head = (f"**Equal-error speed-up.** EWA at 1 spp: RMSE {e['rmse']:.5f} against the box "
+            f"reference in {_fmt_s(e['seconds'])}. ")
+    if m["status"] == "interpolated":
+        text = (f"Built-in bilinear needs ≈ **{m['spp']:.0f} spp** to match it (log-log "
+                f"between its {m['bracket'][0]} and {m['bracket'][1]} spp runs), taking "
+                f"≈ {_fmt_s(m['seconds'])}: at equal error EWA is **{speed}**.")
+    elif m["status"] == "below":
+        text = (f"Built-in bilinear matches it already at {m['spp']:.0f} spp, in "
+                f"{_fmt_s(m['seconds'])}: at equal error EWA is {speed}.")
+    else:
+        text = (f"Built-in bilinear never matched it: at its most, {m['spp']:.0f} spp, it took "
+                f"{_fmt_s(m['seconds'])} and was still less accurate (RMSE "
+                f"{summary['bilinear'][-1]['rmse']:.5f}); "
+                + (f"the equal-error speed-up is more than {ratio:.1f}×." if ratio >= 1 else
+                   "runs beyond that spp would be needed to find the equal-error speed-up."))
+    out = [head + text]
+    g = [r for r in _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1)
+         if r["reference"] != BOX and r["settings"] == dict(defaults)]
+    if g:
+        out.append(f"Against its own kernel ({g[0]['reference']}) EWA at 1 spp has RMSE "
+                   f"{g[0]['rmse']:.5f}.")
+    if not checks:
+        return out
+    checks = []
+    if 64 in bil:
+        b64 = bil[64]
+        checks.append(("EWA 1 spp more accurate than bilinear 64 spp",
+                       e["rmse"] < b64["rmse"], f"{e['rmse']:.5f} vs {b64['rmse']:.5f}"))
+        checks.append(("... in ≤ 1/10 of its time", e["seconds"] <= b64["seconds"] / 10,
+                       f"{_fmt_s(e['seconds'])} vs {_fmt_s(b64['seconds'])}"))
+    if 1 in bil:
+        b1 = bil[1]
+        checks.append(("EWA 1 spp time ≤ 3× bilinear 1 spp", e["seconds"] <= 3 * b1["seconds"],
+                       f"{e['seconds'] / b1['seconds']:.2f}×"))
+    if checks:
+        where = "" if scene == "plane" else " (stated for plane.xml)"
+        out += ["", f"| target of issue 5{where} | met | measured |", "|---|---|---|"]
+        out += [f"| {name} | {'yes' if ok else 'no'} | {val} |" for name, ok, val in checks]
+    return out

@@ -1,0 +1,310 @@
+"""The ``mi-ellipse`` command (also ``python -m mi_ellipse``).
+
+::
+
+    mi-ellipse render SCENE [-D key=value]... [--variant V] [--spp N] -o OUT.exr|.png
+    mi-ellipse compare SCENE [--filters nearest,bilinear,trilinear,anisotropic,ewa] -o DIR
+    mi-ellipse bench [--quick] [--scene SCENE] --out DIR
+    mi-ellipse textures [--out DIR] [--force]
+
+``-D key=value`` sets a scene ``<default>`` parameter (``mi-ellipse render
+scenes/plane.xml -D filter_type=bilinear``); an unknown key is an error that
+lists the scene's parameters. References are cached under ``--cache``
+(default ``$MI_ELLIPSE_CACHE`` or ``cache/`` in the repository).
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional, Sequence
+
+__all__ = ["main", "build_parser"]
+
+DEFAULT_VARIANT = "llvm_ad_rgb"
+ALL_FILTERS = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
+
+
+class CLIError(Exception):
+    """A problem the user can fix; printed as ``mi-ellipse <cmd>: error: ...``."""
+
+
+def _define(text: str):
+    key, sep, value = text.partition("=")
+    if not sep or not key or not key.replace("_", "a").isalnum() or key[0].isdigit():
+        raise argparse.ArgumentTypeError(
+            f"expected key=value with a parameter name as key (e.g. -D filter_type=ewa), "
+            f"got '{text}'")
+    return key, value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got '{text}'")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _filters(text: str) -> List[str]:
+    names = [f.strip() for f in text.split(",") if f.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected a comma-separated list of filter types, "
+                                         f"from: {','.join(ALL_FILTERS)}")
+    bad = [f for f in names if f not in ALL_FILTERS]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown filter type(s) {', '.join(bad)}; must be among: {','.join(ALL_FILTERS)}")
+    return names
+
+
+def _builtin_list(text: str):
+    """``bilinear@1,bilinear@64`` → [("bilinear", 1), ("bilinear", 64)]; ``none`` → []."""
+    if text.strip().lower() in ("", "none"):
+        return []
+    out = []
+    for item in text.split(","):
+        ft, sep, spp = item.strip().partition("@")
+        if ft not in ("nearest", "bilinear") or not sep or not spp.isdigit() or int(spp) < 1:
+            raise argparse.ArgumentTypeError(
+                f"expected FILTER@SPP items with FILTER nearest or bilinear (e.g. "
+                f"bilinear@1,bilinear@64) or 'none', got '{item.strip()}'")
+        out.append((ft, int(spp)))
+    return out
+
+
+def _crop(text: str):
+    try:
+        x, y, w, h = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,w,h in pixels, got '{text}'")
+    if w < 1 or h < 1 or x < 0 or y < 0:
+        raise argparse.ArgumentTypeError(f"crop {text}: need x, y >= 0 and w, h >= 1")
+    return x, y, w, h
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mi-ellipse",
+        description="Elliptical projection (EWA) texture filtering for Mitsuba 3: render, "
+                    "compare filters, benchmark accuracy against time.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    def common(p, defines=True):
+        p.add_argument("--variant", default=DEFAULT_VARIANT,
+                       help=f"Mitsuba variant (default: {DEFAULT_VARIANT})")
+        if defines:
+            p.add_argument("-D", dest="defines", action="append", type=_define, default=[],
+                           metavar="KEY=VALUE", help="set a scene <default> parameter "
+                           "(repeatable)")
+
+    def cached(p):
+        p.add_argument("--cache", type=Path, default=None, metavar="DIR",
+                       help="where references are cached (default: $MI_ELLIPSE_CACHE or "
+                            "cache/ in the repository)")
+        p.add_argument("--ref-spp", type=_positive_int, default=None, metavar="N",
+                       help="samples per pixel of the reference (default: 4096; "
+                            "bench's full run 16384)")
+        p.add_argument("--no-progress", dest="progress", action="store_false",
+                       help="no progress bars")
+
+    p = sub.add_parser("render", help="render a scene to EXR (linear) or PNG (sRGB)",
+                       description="Render SCENE once and write OUT (.exr: linear float; "
+                                   ".png: 8-bit sRGB).")
+    p.add_argument("scene", type=Path, metavar="SCENE")
+    common(p)
+    p.add_argument("--spp", type=_positive_int, default=None, metavar="N",
+                   help="samples per pixel (default: the scene's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT",
+                   help="output image, .exr or .png")
+
+    p = sub.add_parser("compare", help="filter types side by side with error maps",
+                       description="Render SCENE with each filter type and Mitsuba's bitmap "
+                                   "baselines; write compare.png, crops.png, errors.png, "
+                                   "compare.md and compare.json into DIR.")
+    p.add_argument("scene", type=Path, metavar="SCENE")
+    common(p)
+    p.add_argument("--filters", type=_filters, default=None, metavar="LIST",
+                   help="comma-separated filter types (default: all the scene's texture "
+                        f"supports: {','.join(ALL_FILTERS)} for ellipse_bitmap)")
+    p.add_argument("--builtin", type=_builtin_list, default=None, metavar="LIST",
+                   help="Mitsuba bitmap baselines as FILTER@SPP (default: "
+                        "bilinear@1,bilinear@64; 'none' for none)")
+    p.add_argument("--spp", type=_positive_int, default=1, metavar="N",
+                   help="samples per pixel of the filter types (default: 1)")
+    p.add_argument("--crop", type=_crop, default=None, metavar="X,Y,W,H",
+                   help="region for crops.png (default: the hardest one)")
+    p.add_argument("-o", "--out", dest="out", type=Path, required=True, metavar="DIR")
+    cached(p)
+
+    p = sub.add_parser("bench", help="error vs render time of every method",
+                       description="Benchmark error (RMSE, FLIP against cached references) "
+                                   "against render time; write bench.json, bench.md and "
+                                   "accuracy_vs_time.png into DIR.")
+    p.add_argument("--quick", action="store_true",
+                   help="fewer spp counts and settings, plane.xml only (<= 3 min on 2 cores)")
+    p.add_argument("--scene", dest="scenes", type=Path, action="append", default=None,
+                   metavar="SCENE", help="scene to benchmark (repeatable; default: "
+                   "scenes/plane.xml with --quick, all four benchmark scenes otherwise)")
+    common(p)
+    p.add_argument("--methods", default=None, metavar="LIST",
+                   help="only these methods, e.g. bitmap:bilinear,ellipse_bitmap:ewa")
+    p.add_argument("--max-spp", type=_positive_int, default=None, metavar="N",
+                   help="leave out spp counts above N (for trials)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR")
+    cached(p)
+
+    p = sub.add_parser("textures", help="write the scenes' generated textures",
+                       description="Write the generated test textures (checker, zoneplate).")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder (default: cache/textures in the repository, where the "
+                        "scenes look)")
+    p.add_argument("--force", action="store_true", help="overwrite existing files")
+    return parser
+
+
+def _setup_variant(variant: str) -> None:
+    import mitsuba as mi
+    if variant not in mi.variants():
+        raise CLIError(f"unknown variant '{variant}'; this Mitsuba has: "
+                       + ", ".join(mi.variants()))
+    mi.set_variant(variant)
+    import mi_ellipse
+    try:
+        mi_ellipse.register()
+    except mi_ellipse.LLVMUnusableError as e:
+        raise CLIError(str(e))
+    except Exception as e:  # a broken plugin must not stop Mitsuba-only work
+        print(f"mi-ellipse: warning: the mi_ellipse plugins failed to register "
+              f"({type(e).__name__}: {e}); only Mitsuba's own plugins are available",
+              file=sys.stderr)
+
+
+def _scene_params(scene_path: Path, defines):
+    from .scenes import SceneFile
+    sf = SceneFile.read(scene_path)
+    return sf, sf.params(dict(defines))
+
+
+def _cmd_render(args) -> int:
+    from .scenes import load_scene
+    from .images import write_image
+    if args.output.suffix.lower() not in (".exr", ".png"):
+        raise CLIError(f"output '{args.output}' must end in .exr or .png")
+    sf, params = _scene_params(args.scene, args.defines)
+    if args.spp is not None and "spp" in sf.defaults and "spp" not in params:
+        params["spp"] = str(args.spp)  # the sampler agrees with the render call
+    _setup_variant(args.variant)
+    import mitsuba as mi
+    import drjit as dr
+    scene = load_scene(sf, params)
+    spp = args.spp or 0  # 0: the sensor's sampler decides
+    t0 = time.perf_counter()
+    img = mi.render(scene, spp=spp, seed=args.seed)
+    dr.eval(img)
+    dr.sync_thread()
+    seconds = time.perf_counter() - t0
+    import numpy as np
+    write_image(args.output, np.array(img, dtype=np.float32)[..., :3])
+    n = spp or scene.sensors()[0].sampler().sample_count()
+    print(f"{args.output}: {sf.name}, {n} spp, {seconds:.2f} s (including compilation)")
+    return 0
+
+
+def _ref_spec(args, default):
+    from .reference import ReferenceSpec
+    if args.ref_spp is None:
+        return default
+    k = default.supersample
+    while k > 1 and args.ref_spp < 2 * k * k:
+        k //= 2
+    return ReferenceSpec(spp=args.ref_spp, supersample=k)
+
+
+def _cmd_compare(args) -> int:
+    from .compare import DEFAULT_BUILTIN, run_compare
+    from .reference import ReferenceSpec
+    sf, params = _scene_params(args.scene, args.defines)
+    filters = args.filters or list(sf.filters)
+    bad = [f for f in filters if f not in sf.filters]
+    if bad:
+        raise CLIError(f"scene '{args.scene}' uses Mitsuba's bitmap, which has no filter "
+                       f"type {', '.join(bad)}; use a scene with ellipse_bitmap (e.g. "
+                       f"scenes/plane.xml) or --filters {','.join(sf.filters)}")
+    _setup_variant(args.variant)
+    builtin = DEFAULT_BUILTIN if args.builtin is None else args.builtin
+    run_compare(args.scene, args.out, filters, spp=args.spp, params=params, builtin=builtin,
+                ref_spec=_ref_spec(args, ReferenceSpec()), cache_dir=args.cache,
+                crop=args.crop, progress=args.progress)
+    print(f"Wrote {args.out}/compare.png (side by side), {args.out}/crops.png (hardest region), "
+          f"{args.out}/errors.png (error maps); numbers in {args.out}/compare.md and "
+          f"compare.json")
+    return 0
+
+
+def _cmd_bench(args, argv) -> int:
+    from .bench import FULL, QUICK, parse_method, run_bench
+    from .scenes import SceneFile, repo_scene
+    plan = QUICK if args.quick else FULL
+    scenes = args.scenes or [repo_scene(s) for s in plan.scenes]
+    for s in scenes:
+        SceneFile.read(s)  # fail early on a bad path
+    params = {}
+    if args.defines:
+        if len(scenes) > 1:
+            raise CLIError("-D applies to one scene; give a single --scene with it")
+        params = _scene_params(scenes[0], args.defines)[1]
+    methods = None
+    if args.methods:
+        try:
+            methods = [parse_method(m.strip()) for m in args.methods.split(",") if m.strip()]
+        except ValueError as e:
+            raise CLIError(f"--methods: {e}")
+    plan = plan.limit(max_spp=args.max_spp, ref_spp=args.ref_spp)
+    _setup_variant(args.variant)
+    command = "mi-ellipse " + " ".join(shlex.quote(a) for a in argv)
+    run_bench(args.out, plan, scenes, params=params, methods=methods, cache_dir=args.cache,
+              progress=args.progress, command=command)
+    print(f"Wrote {args.out}/bench.json, {args.out}/bench.md, {args.out}/accuracy_vs_time.png")
+    return 0
+
+
+def _cmd_textures(args) -> int:
+    from .textures import write_textures
+    for path in write_textures(args.out, force=args.force):
+        print(path)
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``mi-ellipse``; returns the exit status (2: usage error)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from .scenes import SceneError
+    try:
+        if args.command == "render":
+            return _cmd_render(args)
+        if args.command == "compare":
+            return _cmd_compare(args)
+        if args.command == "bench":
+            return _cmd_bench(args, argv)
+        return _cmd_textures(args)
+    except (CLIError, SceneError) as e:
+        sub = parser._subparsers._group_actions[0].choices[args.command]
+        sub.error(str(e))  # exits with status 2
+    except RuntimeError as e:  # Mitsuba's own errors (scene loading, rendering)
+        from .bench import root_message
+        print(f"mi-ellipse {args.command}: error: {root_message(e)}", file=sys.stderr)
+        return 1
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

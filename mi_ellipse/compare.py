@@ -1,0 +1,150 @@
+"""``mi-ellipse compare``: filter types side by side on one scene.
+
+Writes into the output folder
+
+* ``compare.png`` — the reference and every method, labelled with RMSE and time;
+* ``crops.png``  — the hardest region (by default the window where the methods'
+  squared error against the box reference is largest: the horizon on
+  plane.xml), magnified;
+* ``errors.png`` — heat maps of |error| (linear, mean of RGB) and of FLIP
+  against the box reference;
+* ``compare.md`` / ``compare.json`` — RMSE, FLIP, time per method against both
+  references (records as in ``bench.json``);
+* ``<method>.png`` / ``reference_box.exr`` — the images themselves.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .bench import (Method, _gaussian_of, _settings_of, measure, release_scenes, scene_for)
+from .metrics import flip_map
+from .reference import BOX, ReferenceSpec, get_reference
+from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
+
+__all__ = ["run_compare", "hardest_window", "DEFAULT_BUILTIN"]
+
+#: Mitsuba-bitmap baselines shown by default: (filter type, spp).
+DEFAULT_BUILTIN = (("bilinear", 1), ("bilinear", 64))
+
+
+def hardest_window(err2: np.ndarray, w: int, h: int) -> Tuple[int, int, int, int]:
+    """(x, y, w, h) of the w×h window with the largest sum of ``err2`` (H, W).
+
+    Ties go to the top-most, then left-most window.
+    """
+    H, W = err2.shape
+    w, h = min(w, W), min(h, H)
+    s = np.zeros((H + 1, W + 1))
+    s[1:, 1:] = np.cumsum(np.cumsum(err2, axis=0), axis=1)
+    sums = s[h:, w:] - s[:-h, w:] - s[h:, :-w] + s[:-h, :-w]
+    y, x = np.unravel_index(int(np.argmax(sums)), sums.shape)
+    return int(x), int(y), w, h
+
+
+def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: int = 1,
+                params: Mapping[str, str] = {},
+                builtin: Sequence[Tuple[str, int]] = DEFAULT_BUILTIN,
+                ref_spec: ReferenceSpec = ReferenceSpec(), cache_dir: Optional[Path] = None,
+                crop: Optional[Tuple[int, int, int, int]] = None, progress: bool = True,
+                log=print) -> List[dict]:
+    """Render ``filters`` (ellipse_bitmap filter types, or bitmap ones for a scene
+    without ellipse_bitmap) at ``spp`` and the ``builtin`` baselines; write the
+    figures and tables; return the records."""
+    from tqdm import tqdm
+    from .figures import crops, error_maps, side_by_side
+    from .images import write_exr, write_png
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sf = SceneFile.read(scene_path)
+    p = sf.params(params)
+    plugin = ELLIPSE_TEXTURE if sf.uses_ellipse else "bitmap"
+    runs = [(Method(f"{plugin}:{ft}"), spp) for ft in filters]
+    runs += [(Method(f"bitmap:{ft}"), s) for ft, s in builtin
+             if (Method(f"bitmap:{ft}"), s) not in runs]  # plane_builtin.xml: no repeats
+    if sf.uses_ellipse:
+        missing = plugins_available(sf)
+        if missing:
+            raise SceneError(f"scene '{sf.path}' needs plugin(s) {', '.join(missing)}, which "
+                             "did not register; see the warning above")
+
+    ref = get_reference(sf, p, ref_spec, cache_dir, progress=progress)
+    box = ref.image(BOX)
+    records, images = [], []
+    bar = tqdm(total=len(runs), desc="compare", unit="render", disable=not progress,
+               dynamic_ncols=True)
+    for method, n in runs:
+        target, tp = scene_for(sf, method, p)
+        settings = _settings_of(sf, p, method)
+        gname = _gaussian_of(sf, p, settings)
+        refs = {BOX: box, gname: ref.image(gname)}
+        bar.set_postfix_str(f"{method.name} {n} spp")
+        mi_scene = load_scene(target, tp)
+        scores, sec, spread, img = measure(mi_scene, n, refs)
+        del mi_scene
+        release_scenes()
+        for ref_name, (e, f) in scores.items():
+            records.append({"scene": sf.name, "method": method.name, "settings": settings,
+                            "spp": n, "seconds": sec, "rmse": e, "flip": f,
+                            "reference": ref_name, "seconds_spread": list(spread)})
+        images.append((method, n, img, scores[BOX], sec))
+        write_png(out_dir / f"{method.name.replace(':', '_')}_{n}spp.png", img)
+        bar.update(1)
+    bar.close()
+
+    write_exr(out_dir / "reference_box.exr", {"RGB": box})
+    write_png(out_dir / "reference_box.png", box)
+    labels = [f"{m.name} · {n} spp\nRMSE {e:.4f} · FLIP {f:.3f} · {sec * 1e3:.1f} ms"
+              for m, n, _, (e, f), sec in images]
+    ref_label = f"reference (box, {ref.spp} spp)"
+    panels = [(ref_label, box)] + [(lab, img) for lab, (_, _, img, _, _) in zip(labels, images)]
+    title = f"{sf.name}: " + ", ".join(f"{k}={v}" for k, v in p.items()) if p else sf.name
+    side_by_side(panels, out_dir / "compare.png", title=title)
+
+    err2 = sum(((img - box) ** 2).mean(axis=2) for _, _, img, _, _ in images)
+    H, W = box.shape[:2]
+    rect = crop or hardest_window(err2, max(8, W // 4), max(8, H // 6))
+    crops(panels, rect, out_dir / "crops.png",
+          title=f"{sf.name}: {'given' if crop else 'hardest'} region (x, y, w, h) = {rect}")
+
+    abs_maps = [(lab, np.abs(img - box).mean(axis=2)) for lab, (_, _, img, _, _)
+                in zip(labels, images)]
+    flip_maps = [(lab, flip_map(img, box)) for lab, (_, _, img, _, _) in zip(labels, images)]
+    vmax = float(np.percentile(np.concatenate([m.ravel() for _, m in abs_maps]), 99.5)) or 1.0
+    error_maps([("|error| vs box reference", abs_maps, vmax),
+                ("FLIP vs box reference", flip_maps, 1.0)], out_dir / "errors.png",
+               title=f"{sf.name}: error against the box reference")
+
+    (out_dir / "compare.json").write_text(json.dumps(records, indent=1))
+    (out_dir / "compare.md").write_text(_markdown(sf, p, records, ref, rect, crop is None))
+    return records
+
+
+def _markdown(sf, params, records, ref, rect, auto) -> str:
+    lines = [f"# {sf.name}: filter comparison", "",
+             f"Scene `{sf.path}`" + (f" with {', '.join(f'{k}={v}' for k, v in params.items())}"
+                                     if params else "") + ". Box pixel filter.",
+             f"Reference: Mitsuba `bitmap` (bilinear) + `path`, {ref.spp} spp on a "
+             f"{ref.k}× finer film; estimated RMSE of the box reference itself "
+             f"{ref.convergence(BOX):.5f}. "
+             "`box` is what supersampling converges to (the fair target); "
+             "`gaussian(...)` is EWA's own screen-space kernel (the error of the filtering "
+             "alone).",
+             f"Crop: {'hardest' if auto else 'given'} region (x, y, w, h) = {rect}.", "",
+             "| method | spp | ms [min–max] | RMSE box | FLIP box | RMSE gauss | FLIP gauss "
+             "| gaussian reference |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in [r for r in records if r["reference"] == BOX]:
+        g = next(x for x in records if x["method"] == r["method"] and x["spp"] == r["spp"]
+                 and x["reference"] != BOX)
+        lo, hi = r["seconds_spread"]
+        lines.append(f"| {r['method']} | {r['spp']} | {r['seconds'] * 1e3:.1f} "
+                     f"[{lo * 1e3:.1f}–{hi * 1e3:.1f}] | {r['rmse']:.5f} | {r['flip']:.4f} | "
+                     f"{g['rmse']:.5f} | {g['flip']:.4f} | {g['reference']} |")
+    lines += ["", "Times: median of 3 renders after a warm-up. Figures: compare.png, crops.png, "
+                  "errors.png."]
+    return "\n".join(lines) + "\n"

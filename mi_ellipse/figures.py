@@ -1,0 +1,191 @@
+"""Figures for people (PNG, matplotlib): renders side by side, zoomed crops,
+error heat maps, and the log-log accuracy-vs-time plot with its Pareto front."""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from pathlib import Path
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from .images import linear_to_srgb
+from .metrics import pareto_front
+
+__all__ = ["side_by_side", "crops", "error_maps", "accuracy_vs_time", "series_label"]
+
+Panel = Tuple[str, np.ndarray]
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _grid(n: int, ncols: Optional[int]) -> Tuple[int, int]:
+    ncols = ncols or min(n, 4)
+    return math.ceil(n / ncols), ncols
+
+
+def side_by_side(panels: Sequence[Panel], path: Path, title: str = "",
+                 ncols: Optional[int] = None, dpi: int = 100) -> Path:
+    """Labelled renders (linear RGB, shown in sRGB) in a grid, at 1:1 or larger."""
+    plt = _plt()
+    h, w = panels[0][1].shape[:2]
+    rows, cols = _grid(len(panels), ncols)
+    scale = max(1.0, 320 / w)  # keep small renders readable
+    fig, axes = plt.subplots(rows, cols, squeeze=False,
+                             figsize=(cols * w * scale / dpi, rows * (h * scale / dpi + 0.45)))
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, (label, img) in zip(axes.flat, panels):
+        ax.imshow(linear_to_srgb(img), interpolation="nearest")
+        ax.set_title(label, fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return Path(path)
+
+
+def crops(panels: Sequence[Panel], rect: Tuple[int, int, int, int], path: Path,
+          title: str = "", ncols: Optional[int] = None, dpi: int = 100) -> Path:
+    """The region ``rect`` = (x, y, w, h) of every panel, magnified with
+    nearest-neighbour pixels; the first panel also shown whole with the region
+    marked."""
+    plt = _plt()
+    from matplotlib.patches import Rectangle
+    x, y, cw, ch = rect
+    n = len(panels) + 1
+    rows, cols = _grid(n, ncols)
+    panel_w = 2.8  # inches: room for two lines of label
+    panel_h = panel_w * ch / cw + 0.5
+    fig, axes = plt.subplots(rows, cols, squeeze=False, figsize=(cols * panel_w, rows * panel_h))
+    for ax in axes.flat:
+        ax.axis("off")
+    label0, img0 = panels[0]
+    ax = axes.flat[0]
+    ax.imshow(linear_to_srgb(img0), interpolation="nearest")
+    ax.add_patch(Rectangle((x - 0.5, y - 0.5), cw, ch, fill=False, ec="red", lw=1))
+    ax.set_title(f"{label0}\nregion {cw}x{ch} at ({x}, {y})", fontsize=7)
+    for ax, (label, img) in zip(list(axes.flat)[1:], panels):
+        ax.imshow(linear_to_srgb(img[y:y + ch, x:x + cw]), interpolation="nearest")
+        ax.set_title(label, fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return Path(path)
+
+
+def error_maps(rows_of_maps: Sequence[Tuple[str, Sequence[Panel], float]], path: Path,
+               title: str = "", dpi: int = 100) -> Path:
+    """Heat maps, one row per metric: (row name, [(label, map (H, W))...], vmax)."""
+    plt = _plt()
+    ncols = max(len(maps) for _, maps, _ in rows_of_maps)
+    h, w = rows_of_maps[0][1][0][1].shape[:2]
+    scale = max(1.0, 320 / w)
+    fig, axes = plt.subplots(len(rows_of_maps), ncols, squeeze=False,
+                             figsize=(ncols * w * scale / dpi + 0.8,
+                                      len(rows_of_maps) * (h * scale / dpi + 0.45)))
+    for ax in axes.flat:
+        ax.axis("off")
+    for r, (name, maps, vmax) in enumerate(rows_of_maps):
+        im = None
+        for c, (label, m) in enumerate(maps):
+            ax = axes[r, c]
+            im = ax.imshow(m, cmap="magma", vmin=0.0, vmax=vmax, interpolation="nearest")
+            ax.set_title(f"{label}\n{name}", fontsize=7)
+        if im is not None:
+            fig.colorbar(im, ax=list(axes[r]), shrink=0.8, pad=0.01)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return Path(path)
+
+
+def series_label(rec: dict, defaults: Optional[dict] = None) -> str:
+    """``method`` plus the settings that differ from ``defaults``."""
+    diff = {k: v for k, v in rec.get("settings", {}).items()
+            if defaults is None or defaults.get(k) != v}
+    if not diff:
+        return rec["method"]
+    return rec["method"] + " (" + ", ".join(f"{k}={v:g}" for k, v in diff.items()) + ")"
+
+
+def accuracy_vs_time(records: Sequence[dict], path: Path, defaults: Optional[dict] = None,
+                     title: str = "", dpi: int = 110) -> Path:
+    """Log-log RMSE against seconds; one row per scene, one column per kind of
+    reference: ``box``, and each run's matching ``gaussian(...)``.
+
+    Each (method, settings) is a line through its spp counts (labelled at the
+    points); the Pareto front of all points in a panel is the dashed black
+    staircase with rings (below and left of it nothing was measured).
+    """
+    plt = _plt()
+    from matplotlib.ticker import NullFormatter
+    scenes = list(OrderedDict.fromkeys(r["scene"] for r in records))
+    kinds = [k for k in ("box", "gaussian")
+             if any(_kind(r["reference"]) == k for r in records)]
+    fig, axes = plt.subplots(len(scenes), len(kinds), squeeze=False,
+                             figsize=(7.0 * len(kinds), 5.2 * len(scenes)))
+    ours_colors = {"nearest": "#8c564b", "bilinear": "#e377c2", "trilinear": "#2ca02c",
+                   "anisotropic": "#1f77b4", "ewa": "#d62728"}
+    builtin_colors = {"bitmap:nearest": "#7f7f7f", "bitmap:bilinear": "#111111"}
+    for i, scene in enumerate(scenes):
+        for j, kind in enumerate(kinds):
+            ax = axes[i, j]
+            recs = [r for r in records if r["scene"] == scene and _kind(r["reference"]) == kind
+                    and r["rmse"] is not None]
+            groups = OrderedDict()
+            for r in recs:
+                groups.setdefault(series_label(r, defaults), []).append(r)
+            for label, rs in groups.items():
+                rs = sorted(rs, key=lambda r: r["spp"])
+                xs = [r["seconds"] for r in rs]
+                ys = [r["rmse"] for r in rs]
+                method = rs[0]["method"]
+                is_default = label == method
+                if method in builtin_colors:
+                    color, marker, ls = builtin_colors[method], "s", "-"
+                else:
+                    color = ours_colors.get(method.split(":")[-1], None)
+                    marker, ls = ("o", "-") if is_default else ("^", ":")
+                ax.plot(xs, ys, ls, marker=marker, color=color, ms=5 if is_default else 4,
+                        lw=1.2 if is_default else 0.8, alpha=1.0 if is_default else 0.75,
+                        label=label)
+                if is_default:
+                    for r in rs:
+                        ax.annotate(f"{r['spp']}", (r["seconds"], r["rmse"]), fontsize=6,
+                                    textcoords="offset points", xytext=(3, 3), color=color)
+            if recs:
+                front = pareto_front([r["seconds"] for r in recs], [r["rmse"] for r in recs])
+                fx = [recs[k]["seconds"] for k in front]
+                fy = [recs[k]["rmse"] for k in front]
+                ax.step(fx, fy, "--", where="post", color="k", lw=0.8, label="Pareto front")
+                ax.plot(fx, fy, "o", mfc="none", mec="k", ms=9, mew=0.8)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.grid(True, which="both", lw=0.3, alpha=0.5)
+            ax.set_xlabel("render time [s] (median of 3, after a warm-up)")
+            ax.set_ylabel("RMSE (linear radiance)")
+            what = ("the box reference (what supersampling converges to)" if kind == "box" else
+                    "each run's matching screen-space Gaussian (EWA's kernel)")
+            ax.set_title(f"{scene}: error against {what}", fontsize=9)
+            ax.legend(fontsize=6, loc="best")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return Path(path)
+
+
+def _kind(reference: str) -> str:
+    return "gaussian" if reference.startswith("gaussian") else reference

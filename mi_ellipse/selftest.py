@@ -1,0 +1,368 @@
+"""Numerical-stability self-test of ``ellipse_bitmap`` (issue 6).
+
+A compact, randomised version of ``tests/test_stability.py`` that needs no
+test framework, so any installation can check itself::
+
+    python -m mi_ellipse.selftest [--lookups N] [--seed S] [--variant V] [--json]
+
+It evaluates every filter type on adversarial textures (1x1, 1x7, 7x1, 3x5,
+4097x3, negative/HDR, constant, one 1e6 texel in a dark field) at adversarial
+lookups (Jacobian entries 0, +-denormal, +-1e-30, +-1e30, +-inf, NaN, rank-1,
+one column zero, eccentricity up to 1e6, rotated thin ellipses, ellipses far
+larger than the texture; uv at +-1e7, NaN/inf, on texel edges and wrap seams)
+and checks what the class docstring promises:
+
+* every value finite and inside the per-channel [min, max] of the texels (all
+  five filters are convex combinations of texels);
+* a constant texture gives exactly its value;
+* the loop visits at most the documented number of texels
+  (:func:`documented_bound`);
+* the degenerate branches: NaN or all-zero Jacobian -> the bilinear lookup,
+  infinite Jacobian -> the texture's mean, NaN/inf uv -> the mean.
+
+:func:`run` returns the summary (``cases``, ``failures``, ``worst_loop``,
+``mean_loop``, ...); :func:`main` prints it and returns 1 on any failure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+__all__ = ["SPECIAL_VALUES", "TEXTURES", "adversarial_lookups", "documented_bound",
+           "evaluate", "footprint_counts", "check_lookups", "run", "main"]
+
+FILTERS = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
+WRAPS = ("repeat", "mirror", "clamp")
+#: Jacobian entries that break texture filters elsewhere.
+SPECIAL_VALUES = (0.0, 1e-45, -1e-45, 1e-40, -1e-40, 1e-30, -1e-30, 1e30, -1e30,
+                  math.inf, -math.inf, math.nan)
+
+_F32_EPS = float(np.finfo(np.float32).eps)
+
+
+# ------------------------------------------------------------ textures
+def _bright_texel(rng):
+    t = np.zeros((9, 11, 3), np.float32)
+    t[4, 5] = 1e6
+    return t
+
+
+#: name -> rng -> (height, width, channels) float32 texels.
+TEXTURES: Dict[str, Callable[[np.random.Generator], np.ndarray]] = {
+    "1x1": lambda rng: np.full((1, 1, 3), 0.625, np.float32),
+    "1x7": lambda rng: rng.random((7, 1, 3)).astype(np.float32),
+    "7x1": lambda rng: rng.random((1, 7, 1)).astype(np.float32),
+    "3x5": lambda rng: rng.random((5, 3, 3)).astype(np.float32),
+    "4097x3": lambda rng: rng.random((3, 4097, 1)).astype(np.float32),
+    "hdr": lambda rng: (rng.standard_normal((24, 40, 3)) * 10.0
+                        ** rng.uniform(-3, 4, (24, 40, 1))).astype(np.float32),
+    "constant": lambda rng: np.full((6, 10, 1), 0.3, np.float32),
+    "bright": _bright_texel,
+}
+
+
+# -------------------------------------------------------------- lookups
+def adversarial_lookups(rng: np.random.Generator, n: int, width: int, height: int):
+    """``n`` adversarial (uv, J) pairs for a ``width`` x ``height`` texture.
+
+    Returns float32 arrays uv (n, 2) and J (n, 4) = (du/dx, dv/dx, du/dy,
+    dv/dy), a mixture of: random footprints from 1e-8 to 1e3 uv per pixel,
+    rank-1 and one-zero-column Jacobians, rotated ellipses of eccentricity up
+    to 1e6, entries drawn from :data:`SPECIAL_VALUES`; uv uniform over a few
+    periods, exactly on texel edges and wrap seams, at +-1e7 and beyond, and
+    a few NaN/inf."""
+    res = np.array([width, height], np.float64)
+    kind = rng.integers(0, 6, n)
+    scale = 10.0 ** rng.uniform(-8, 3, (n, 1))
+    a = rng.standard_normal((n, 2)) * scale
+    b = rng.standard_normal((n, 2)) * scale
+    b = np.where((kind == 1)[:, None], a * rng.uniform(-3, 3, (n, 1)), b)   # rank 1
+    b = np.where((kind == 2)[:, None], 0.0, b)                              # zero column
+    # Thin ellipse: rotation by theta of diag(s, s / ecc) (texel units).
+    theta = rng.uniform(0, 2 * np.pi, n)
+    ecc = 10.0 ** rng.uniform(0, 6, n)
+    s = 10.0 ** rng.uniform(-1, 3, n)
+    c, si = np.cos(theta), np.sin(theta)
+    thin_a = np.stack([c * s, si * s], 1) / res
+    thin_b = np.stack([-si * s / ecc, c * s / ecc], 1) / res
+    a = np.where((kind == 3)[:, None], thin_a, a)
+    b = np.where((kind == 3)[:, None], thin_b, b)
+    jac = np.concatenate([a, b], 1)
+    special = np.array(SPECIAL_VALUES)[rng.integers(0, len(SPECIAL_VALUES), (n, 4))]
+    pick = (kind == 4)[:, None] & (rng.random((n, 4)) < 0.5)
+    jac = np.where(pick, special, jac)
+    jac = np.where((kind == 5)[:, None], jac * 1e4, jac)        # far larger than the texture
+
+    uv = rng.uniform(-2, 3, (n, 2))
+    ukind = rng.integers(0, 8, n)
+    edges = rng.integers(-2 * max(width, height), 3 * max(width, height), (n, 2)) / res
+    uv = np.where((ukind == 1)[:, None], edges, uv)              # texel edges
+    seams = np.array([0.0, 1.0, -0.0, np.nextafter(np.float32(1), np.float32(0)),
+                      np.nextafter(np.float32(0), np.float32(-1)), 2.0, -1.0])
+    uv = np.where((ukind == 2)[:, None], seams[rng.integers(0, len(seams), (n, 2))], uv)
+    far = np.array([1e7, -1e7, 2.0 ** 23, 1e30, -3e38, 123456.75])
+    uv = np.where((ukind == 3)[:, None], far[rng.integers(0, len(far), (n, 2))], uv)
+    bad = np.array([np.nan, np.inf, -np.inf])
+    mask = (ukind == 4)[:, None] & (rng.random((n, 2)) < 0.3)
+    uv = np.where(mask, bad[rng.integers(0, 3, (n, 2))], uv)
+    return uv.astype(np.float32), jac.astype(np.float32)
+
+
+# ----------------------------------------------------------- evaluation
+def _jit():
+    import drjit as dr
+    import mitsuba as mi
+    return dr.is_jit_v(mi.Float)
+
+
+def _si(uv, jac, i=None):
+    import drjit as dr
+    import mitsuba as mi
+    if i is None:
+        si = dr.zeros(mi.SurfaceInteraction3f, uv.shape[0])
+        si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
+        si.duv_dx = mi.Vector2f(jac[:, 0], jac[:, 1])
+        si.duv_dy = mi.Vector2f(jac[:, 2], jac[:, 3])
+        return si
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.uv = mi.Point2f(float(uv[i, 0]), float(uv[i, 1]))
+    si.duv_dx = mi.Vector2f(float(jac[i, 0]), float(jac[i, 1]))
+    si.duv_dy = mi.Vector2f(float(jac[i, 2]), float(jac[i, 3]))
+    return si
+
+
+def evaluate(tex, uv, jac, method: str = "eval") -> np.ndarray:
+    """``tex.<method>`` at uv (N, 2), J (N, 4): (N, channels) float64. In
+    scalar variants one Python call per lookup."""
+    fn = getattr(tex, method)
+    if _jit():
+        out = np.array(fn(_si(uv, jac)), dtype=np.float64)
+        return out.T if out.ndim == 2 else out[:, None]
+    return np.array([np.atleast_1d(np.array(fn(_si(uv, jac, i)), dtype=np.float64))
+                     for i in range(uv.shape[0])])
+
+
+def footprint_counts(tex, uv, jac) -> np.ndarray:
+    """Texels the lookup visited (``footprint_info``'s fourth value), (N,)."""
+    if _jit():
+        return np.array(tex.footprint_info(_si(uv, jac))[3], dtype=np.float64)
+    return np.array([float(tex.footprint_info(_si(uv, jac, i))[3])
+                     for i in range(uv.shape[0])])
+
+
+def documented_bound(tex) -> float:
+    """Most texels one lookup may visit, from the class docstring: EWA
+    ``2 pi (2 m + sqrt(rec) + 1) (2 e m + sqrt(rec) + 1)`` (two levels),
+    anisotropic 8 per tap and at most ``max_eccentricity`` taps, trilinear 8,
+    bilinear 4, nearest 1."""
+    s = tex.settings
+    m, e, rec = s["max_minor_texels"], s["max_eccentricity"], s["reconstruction"]
+    return {"nearest": 1.0, "bilinear": 4.0, "trilinear": 8.0,
+            "anisotropic": 8.0 * math.ceil(e),
+            "ewa": 2 * math.pi * (2 * m + math.sqrt(rec) + 1)
+            * (2 * e * m + math.sqrt(rec) + 1)}[tex.filter_type]
+
+
+def _twin(tex, data, wrap_mode, **kw):
+    """A bilinear ellipse_bitmap on the same texels (the degenerate branch)."""
+    import mitsuba as mi
+    return mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(data),
+                             filter_type="bilinear", wrap_mode=wrap_mode, **kw))
+
+
+def check_lookups(tex, data: np.ndarray, uv: np.ndarray, jac: np.ndarray,
+                  bilinear=None, method: str = "eval") -> Tuple[List[str], np.ndarray]:
+    """Check ``tex`` at (uv, J) against the docstring's promises.
+
+    ``bilinear`` is the same texture with ``filter_type=bilinear`` (the
+    branch for undefined footprints); without it that branch is not checked.
+    Returns (failure messages, texels visited per lookup)."""
+    failures: List[str] = []
+    out = evaluate(tex, uv, jac, method)
+    counts = footprint_counts(tex, uv, jac)
+    channels = data.shape[2]
+    flat = data.reshape(-1, channels).astype(np.float64)
+    if method == "eval_1" and channels == 3:
+        flat = flat @ np.array([0.212671, 0.715160, 0.072169])[:, None]
+    lo, hi = flat.min(0), flat.max(0)
+    ft = tex.filter_type
+
+    def fail(what, mask):
+        i = int(np.flatnonzero(mask)[0])
+        failures.append(f"{ft}/{tex.wrap_mode} {data.shape[1]}x{data.shape[0]}: {what} "
+                        f"({int(mask.sum())} of {mask.size}; e.g. uv={uv[i].tolist()}, "
+                        f"J={jac[i].tolist()}, value={out[i].tolist()})")
+
+    finite = np.isfinite(out).all(1)
+    if not finite.all():
+        fail("non-finite value", ~finite)
+    # Convex filters: in range, up to float32 rounding of the blend.
+    tol = 4 * _F32_EPS * np.maximum(np.abs(lo), np.abs(hi))
+    outside = ((out < lo - tol) | (out > hi + tol)).any(1) & finite
+    if outside.any():
+        fail(f"value outside the texels' range [{lo.tolist()}, {hi.tolist()}]", outside)
+    if np.all(lo == hi):
+        off = (out != lo).any(1) & finite
+        if off.any():
+            fail(f"constant texture {lo.tolist()} not reproduced exactly", off)
+    bound = documented_bound(tex)
+    over = ~(counts <= bound)
+    if over.any():
+        fail(f"{counts.max():g} texels visited > documented bound {bound:.0f}", over)
+
+    # Degenerate branches (docstring): mean for non-finite uv; for the
+    # footprint filters bilinear for NaN/zero J, mean for infinite J.
+    uv_bad = ~np.isfinite(uv).all(1)
+    mean = tex.pyramid.levels[-1].reshape(-1).astype(np.float64)
+    if method == "eval_1" and channels == 3:
+        mean = np.array([evaluate(tex, np.full((1, 2), np.nan, np.float32),
+                                  np.zeros((1, 4), np.float32), method)[0, 0]])
+    if uv_bad.any():
+        wrong = uv_bad & (out != mean).any(1)
+        if wrong.any():
+            fail("NaN/inf uv did not give the texture's mean", wrong)
+    if ft in ("trilinear", "anisotropic", "ewa"):
+        j_nan = np.isnan(jac).any(1)
+        j_inf = ~j_nan & np.isinf(jac).any(1)
+        j_zero = (jac == 0).all(1)
+        wrong = ~uv_bad & j_inf & (out != mean).any(1)
+        if wrong.any():
+            fail("infinite Jacobian did not give the texture's mean", wrong)
+        if bilinear is not None:
+            sel = ~uv_bad & (j_nan | j_zero)
+            if sel.any():
+                ref = evaluate(bilinear, uv[sel], jac[sel], method)
+                wrong = np.zeros_like(sel)
+                wrong[sel] = (out[sel] != ref).any(1)
+                if wrong.any():
+                    fail("NaN/zero Jacobian did not give the bilinear lookup", wrong)
+    return failures, counts
+
+
+# ------------------------------------------------------------------ run
+def _load_errors(data) -> List[str]:
+    """Bad parameters and NaN texels must fail at load, naming the problem."""
+    import mitsuba as mi
+    failures = []
+    cases = [(dict(radius=-1.0), ("radius", "> 0")),
+             (dict(max_eccentricity=0.5), ("max_eccentricity", ">= 1")),
+             (dict(max_minor_texels=0.0), ("max_minor_texels", "> 0")),
+             (dict(alpha=math.nan), ("alpha", "finite")),
+             (dict(reconstruction=math.nan), ("reconstruction", "finite")),
+             (dict(filter_type="cubic"), ("filter_type", "ewa")),
+             (dict(filename="/nonexistent/x.exr"), ("filename", "not found"))]
+    for kw, words in cases:
+        d = dict(type="ellipse_bitmap", **kw)
+        if "filename" not in kw:
+            d["data"] = mi.TensorXf(data)
+        try:
+            mi.load_dict(d)
+            failures.append(f"load with {kw} did not fail")
+        except Exception as e:                      # noqa: BLE001 - we inspect it
+            if not all(w in str(e) for w in words):
+                failures.append(f"load with {kw}: message {str(e)!r} lacks {words}")
+    bad = np.array(data, np.float32)
+    bad.flat[0] = np.nan
+    try:
+        mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(bad)))
+        failures.append("a NaN texel was not rejected at load")
+    except Exception as e:                          # noqa: BLE001
+        if "NaN" not in str(e):
+            failures.append(f"NaN texel: message {str(e)!r} does not name NaN")
+    return failures
+
+
+def run(lookups: int = 24000, seed: int = 0, variant: Optional[str] = None,
+        filters: Sequence[str] = FILTERS, textures: Optional[Sequence[str]] = None
+        ) -> Dict[str, object]:
+    """Run the self-test; returns a summary dict.
+
+    ``lookups`` is spread over every (texture, filter) pair, cycling through
+    the wrap modes. Keys: ``variant``, ``cases`` (lookups tried),
+    ``configurations``, ``failures`` (count), ``failure_messages`` (first
+    20), ``worst_loop`` / ``mean_loop`` (texels visited by EWA lookups that
+    ran the loop: worst and mean), ``loop_bound`` (documented EWA bound at
+    the default settings), ``seconds``."""
+    import mitsuba as mi
+    import mi_ellipse
+
+    if variant is not None:
+        mi.set_variant(variant)
+    elif mi.variant() is None:
+        mi.set_variant("llvm_ad_rgb")
+    mi_ellipse.register()
+    t0 = time.time()
+    rng = np.random.default_rng(seed)
+    names = list(textures) if textures is not None else list(TEXTURES)
+    per = max(16, lookups // max(1, len(names) * len(filters)))
+    failures: List[str] = []
+    ewa_counts: List[np.ndarray] = []
+    cases = configs = 0
+    bound = None
+    for ti, name in enumerate(names):
+        data = TEXTURES[name](rng)
+        for fi, ft in enumerate(filters):
+            wrap = WRAPS[(ti + fi) % len(WRAPS)]
+            tex = mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(data),
+                                    filter_type=ft, wrap_mode=wrap))
+            twin = _twin(tex, data, wrap) if ft in ("trilinear", "anisotropic", "ewa") else None
+            uv, jac = adversarial_lookups(rng, per, data.shape[1], data.shape[0])
+            method = "eval" if data.shape[2] == 3 else "eval_1"
+            f, counts = check_lookups(tex, data, uv, jac, twin, method)
+            failures += f
+            cases += per
+            configs += 1
+            if ft == "ewa":
+                bound = documented_bound(tex)
+                ewa_counts.append(counts[counts > 4])    # 4 = bilinear, 1 = mean
+    failures += _load_errors(TEXTURES["3x5"](rng))
+    loops = np.concatenate(ewa_counts) if ewa_counts else np.zeros(0)
+    return {
+        "variant": mi.variant(),
+        "cases": cases,
+        "configurations": configs,
+        "failures": len(failures),
+        "failure_messages": failures[:20],
+        "worst_loop": float(loops.max()) if loops.size else 0.0,
+        "mean_loop": float(loops.mean()) if loops.size else 0.0,
+        "loop_bound": float(bound) if bound is not None else None,
+        "seconds": round(time.time() - t0, 2),
+    }
+
+
+def _format(summary: Dict[str, object]) -> str:
+    lines = [f"mi-ellipse selftest ({summary['variant']}): {summary['cases']} lookups in "
+             f"{summary['configurations']} texture/filter configurations, "
+             f"{summary['failures']} failures, {summary['seconds']} s",
+             f"  EWA loop: worst {summary['worst_loop']:.0f} texels, mean "
+             f"{summary['mean_loop']:.1f} (documented bound {summary['loop_bound']:.0f})"]
+    lines += [f"  FAIL {m}" for m in summary["failure_messages"]]
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mi-ellipse selftest", description=__doc__.split("\n\n")[0])
+    p.add_argument("--lookups", type=int, default=24000,
+                   help="randomised lookups in all (default: 24000; scalar variants: use few)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default: llvm_ad_rgb)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    return p
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Print the self-test summary; exit status 1 if anything failed."""
+    args = build_parser().parse_args(argv)
+    summary = run(lookups=args.lookups, seed=args.seed, variant=args.variant)
+    print(json.dumps(summary, indent=2) if args.json else _format(summary))
+    return 1 if summary["failures"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
