@@ -223,8 +223,9 @@ def section_equality(cfg, out):
 
 
 def section_time(cfg, out):
-    res = (96, 64) if cfg.quick else (192, 128)
-    spp = 16 if cfg.quick else 64
+    # (large enough that the few ms of Python tracing per render do not dominate)
+    res = (128, 96) if cfg.quick else (192, 128)
+    spp = 32 if cfg.quick else 64
     rows = {}
     for name, make in (("cornell", lambda: cornell_scene(res)),
                        ("bitmap_plane", lambda: floor_scene("bilinear", res, kind="bitmap",
