@@ -31,6 +31,11 @@ _UV_REDUCE = 1024.0
 _FAR_TEXELS = float(2 ** 22)
 
 
+# Texels of a row handled per loop iteration in EWA (measured: 2 is fastest
+# on AVX2, see mi_ellipse.bench_filter).
+_UNROLL = 2
+
+
 def blend(a, b, t):
     """a + t (b - a): exactly a when a == b (dr.lerp is not)."""
     return dr.fma(b - a, t, a)
@@ -260,16 +265,25 @@ class Lookups:
         ref = self.fetch(dr.round(cx), dr.round(cy), table, active)
 
         def body(x, x_end, y, acc, wsum, count):
-            inside = x <= x_end
-            dx, dy = x - cx, y - cy
-            q = dr.fma(qa * dx, dx, dr.fma(qb * dx, dy, qc * dy * dy))
-            w = dr.select(inside & (q < 1.0), dr.exp(-alpha * q) - w_edge, 0.0)
-            texel = self.fetch(x, y, table, active & (w > 0))
-            acc = dr.fma(texel - ref, w, acc)
-            wsum = wsum + w
-            count = count + dr.select(inside, 1, 0)
+            # _UNROLL texels of the row per iteration: the per-iteration work
+            # (row wrap, next row's span, loop test) is shared by them, at
+            # the price of (_UNROLL - 1) / 2 masked slots per row on average.
+            dy = y - cy
+            q_row, qb_row = qc * dy * dy, qb * dy
+            yw = self.wrap(y, height, inv_h)
+            for k in range(_UNROLL):
+                xk = x + float(k)
+                inside = xk <= x_end
+                dx = xk - cx
+                q = dr.fma(dr.fma(qa, dx, qb_row), dx, q_row)
+                w = dr.select(inside & (q < 1.0), dr.exp(-alpha * q) - w_edge, 0.0)
+                texel = self.gather(self.wrap(xk, width, inv_w), yw, width, offset,
+                                    active & (w > 0))
+                acc = dr.fma(texel - ref, w, acc)
+                wsum = wsum + w
+                count = count + dr.select(inside, 1, 0)
             # Advance along the row, or to the next row's span.
-            x = x + 1.0
+            x = x + float(_UNROLL)
             next_row = x > x_end
             y = dr.select(next_row, y + 1.0, y)
             xs, xe = span(y)
