@@ -47,7 +47,7 @@ from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneErr
                      builtin_twin, load_scene, plugins_available, render_timed)
 
 __all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "run_bench", "root_message",
-           "release_scenes",
+           "release_scenes", "unload",
            "DEFAULT_ALPHA", "SETTING_KEYS"]
 
 #: ``alpha`` of ellipse_bitmap when a scene does not set it (the plugin's default).
@@ -195,6 +195,21 @@ def root_message(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}"
 
 
+def unload(mi_scene) -> None:
+    """Break reference cycles that would keep ``mi_scene`` alive after ``del``.
+
+    ellipse_path caches ``(scene, footprint textures)`` in ``_gate``: the
+    integrator, owned by the scene, holds the scene, a cycle through C++
+    reference counts that Python's collector cannot see. Every leaked scene's
+    emitter stays in the emitter dispatch: after 30 leaked plane scenes a
+    1-spp render of another scene took 155 ms instead of 7 ms. (No-op once
+    the integrator no longer holds its scene.)
+    """
+    gate = getattr(mi_scene.integrator(), "_gate", None)
+    if isinstance(gate, dict):
+        gate.clear()
+
+
 def release_scenes() -> None:
     """Collect unreachable scenes now, before the next one loads: a scene kept
     alive by a reference cycle (Python plugins make them) would still take part
@@ -284,6 +299,8 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
                 notes.append(f"{sf.name}: {method.name} {dict(method.settings) or ''} failed: "
                              f"{root_message(e)}")
                 log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
+            if mi_scene is not None:
+                unload(mi_scene)
             del mi_scene
             release_scenes()
     bar.close()

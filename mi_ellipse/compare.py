@@ -20,7 +20,8 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .bench import (Method, _gaussian_of, _settings_of, measure, release_scenes, scene_for)
+from .bench import (Method, _gaussian_of, _settings_of, measure, release_scenes, scene_for,
+                    unload)
 from .metrics import flip_map
 from .reference import BOX, ReferenceSpec, get_reference
 from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
@@ -85,6 +86,7 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
         bar.set_postfix_str(f"{method.name} {n} spp")
         mi_scene = load_scene(target, tp)
         scores, sec, spread, img = measure(mi_scene, n, refs)
+        unload(mi_scene)
         del mi_scene
         release_scenes()
         for ref_name, (e, f) in scores.items():

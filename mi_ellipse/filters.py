@@ -194,6 +194,9 @@ class Lookups:
         lvl = level_of(2.0 * e.minor, 1.0, self.level_count)
         taps = dr.clip(dr.ceil(e.major / e.minor - 1e-3), 1.0, max_eccentricity)
         axis = mi.Vector2f(e.major * e.cos / self.w0, e.major * e.sin / self.h0)
+        # Whole periods off first: at |uv| = 1e7 float32 steps by 1 and
+        # every tap offset would round away (all taps at the centre).
+        uv = self.reduce_uv(uv)
 
         def tap(k, mask):
             return self.trilinear(uv + axis * (2.0 * (k + 0.5) / taps - 1.0), lvl, mask)

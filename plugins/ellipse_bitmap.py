@@ -295,6 +295,16 @@ def _define_class():
                 dy = self._to_uv @ mi.Vector2f(duv_dy)
                 e = ellipse_axes(mi.Vector2f(dx.x * w * r, dx.y * h * r),
                                  mi.Vector2f(dy.x * w * r, dy.y * h * r))
+                # An infinite partial is decided before to_uv, whose product
+                # can turn it into NaN (0 * inf; scalar variants, or any
+                # to_uv that is not the identity).
+                parts = (duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
+                part_nan = dr.isnan(parts[0]) | dr.isnan(parts[1]) | dr.isnan(parts[2]) | \
+                    dr.isnan(parts[3])
+                part_inf = logical_not(part_nan) & (dr.isinf(parts[0]) | dr.isinf(parts[1]) |
+                                                    dr.isinf(parts[2]) | dr.isinf(parts[3]))
+                e = Ellipse(e.major, e.minor, e.cos, e.sin, e.valid & logical_not(part_inf),
+                            e.huge | part_inf)
                 # Undefined and infinite footprints take the documented
                 # branches; a unit circle stands in for them so that no NaN
                 # reaches a level or an index (scalar variants raise on
