@@ -13,15 +13,17 @@ import numpy as np
 from mi_ellipse.ellipse import Ellipse, ellipse_axes, logical_not
 from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
-from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels
+from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels, pack_levels_jit
 
 FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
 #: Filters that need ``si.duv_dx`` / ``si.duv_dy`` (integrators check this).
 FOOTPRINT_FILTERS = ("trilinear", "anisotropic", "ewa")
 
 # Defaults of the footprint parameters; see the class docstring for why.
-DEFAULTS = dict(radius=0.5, max_eccentricity=8.0, max_minor_texels=1.0,
+DEFAULTS = dict(radius=0.8, max_eccentricity=8.0, max_minor_texels=1.0,
                 alpha=2.0, reconstruction=1.0)
+#: trilinear/anisotropic keep the GPU convention: a footprint one pixel wide.
+GPU_RADIUS = 0.5
 # Legal ranges: (lower bound, lower inclusive?, upper bound).
 RANGES = dict(radius=(0.0, False, 1e4), max_eccentricity=(1.0, True, 1e4),
               max_minor_texels=(0.0, False, 1e4), alpha=(1e-3, True, 1e3),
@@ -36,9 +38,9 @@ def _choice(props, key, default, legal, name):
     return value
 
 
-def _float(props, key, name, prop_key=None):
+def _float(props, key, name, prop_key=None, default=None):
     prop_key = prop_key or key
-    value = props.get(prop_key, DEFAULTS[key])
+    value = props.get(prop_key, DEFAULTS[key] if default is None else default)
     try:
         value = float(value)
     except (TypeError, ValueError):
@@ -135,18 +137,27 @@ def _define_class():
            - |float|
            - Radius in pixels of the circle around the sampling location that
              is projected into texture space. Larger blurs, smaller aliases.
-             (Default: 0.5)
+             mental ray's 0.5 fits its own pixel filter; against Mitsuba's box
+             pixel (what supersampling converges to) 0.8 gave the lowest error
+             on every scene of ``scenes/`` (plane: RMSE 0.026 vs 0.071 at 0.5;
+             ``scripts/tune_defaults.py``), so it is ``ewa``'s default.
+             ``trilinear``/``anisotropic`` keep the GPU convention, 0.5 (the
+             footprint one pixel wide). (Default: 0.8 for ``ewa``, else 0.5)
          * - max_eccentricity
            - |float|
            - Largest major/minor ratio; above it the minor radius is enlarged
              (a coarser level, a bounded cost). Mitsuba 0.6's name
              ``max_anisotropy`` is accepted too. For ``anisotropic`` it is the
-             largest number of taps. In [1, 1e4]. (Default: 8)
+             largest number of taps. In [1, 1e4]. 16 lowered the plane's
+             error by 6% for 36% more texels; 8 is the knee. (Default: 8)
          * - max_minor_texels
            - |float|
            - Pyramid level selection: level 0 unless the minor radius covers
              more than this many texels there; each level up halves it. The
-             two neighbouring levels are blended. (Default: 2)
+             two neighbouring levels are blended (the finer one then has a
+             minor radius of 1 to 2 times this). 2 lowered the plane's error by
+             3% for twice the texels, 0.5 raised it by 18% for half: 1 is the
+             knee (pbrt's choice too). (Default: 1)
          * - alpha
            - |float|
            - Falloff of the truncated Gaussian weight exp(-alpha q) - exp(-alpha),
@@ -158,7 +169,7 @@ def _define_class():
            - Isotropic variance (texel^2) added to the footprint ellipse
              (Heckbert's unified resampling filter, pbrt's "+1"): keeps
              magnified and thin footprints smooth. 0 is the literal filter.
-             (Default: 1)
+             1 was best of {0.25, 0.5, 1, 1.5, 2, 3} on the plane. (Default: 1)
 
         The EWA lookup maps the footprint circle through the screen->texture
         Jacobian ``[duv_dx duv_dy]`` to an ellipse, clamps its eccentricity,
@@ -208,7 +219,10 @@ def _define_class():
                 raise ValueError(f"{name}: give 'max_eccentricity' or its alias "
                                  f"'max_anisotropy', not both")
             alias = {"max_eccentricity": "max_anisotropy"} if "max_anisotropy" in props else {}
-            self.settings = {k: _float(props, k, name, alias.get(k)) for k in DEFAULTS}
+            gpu = self.filter_type in ("trilinear", "anisotropic")
+            self.settings = {k: _float(props, k, name, alias.get(k),
+                                       GPU_RADIUS if (k == "radius" and gpu) else None)
+                             for k in DEFAULTS}
             self.needs_footprint = self.filter_type in FOOTPRINT_FILTERS
             texels, self.source = load_texels(props, name)
             self.projection = _choice(props, "projection", "uv", PROJECTIONS, name)
@@ -233,10 +247,24 @@ def _define_class():
 
         def _build(self, texels, levels=None):
             self.texels = texels                      # level 0, linear
-            self.data = mi.TensorXf(texels)           # exposed through traverse
+            # ``data`` is exposed through traverse. mi.SceneParameters keeps
+            # this very object and writes into it: replace its contents,
+            # never the object, or later updates would be lost.
+            if not hasattr(self, "data"):
+                self.data = mi.TensorXf(texels)
+            elif levels is not None:
+                mi.set_property(self.data, mi.TensorXf(texels))
             self.channels = texels.shape[2]
-            self.pyramid = Pyramid(texels, levels)
             self._coefficients = spectral and self.channels == 3 and not self.raw
+            if dr.is_jit_v(mi.Float) and levels is None and not self._coefficients:
+                # Built with Dr.Jit from ``data`` itself: lookups are
+                # differentiable w.r.t. the texels (and the build is faster
+                # than numpy's). Coefficients and ready-made levels are not.
+                flat = pack_levels_jit(self.data.array, texels.shape[1], texels.shape[0],
+                                       self.channels)
+                self.pyramid = Pyramid(texels, flat_jit=flat)
+            else:
+                self.pyramid = Pyramid(texels, levels)
             if self._coefficients:
                 self._to_srgb_coefficients(self.pyramid)
             self._mean = self._compute_mean(texels)
@@ -425,7 +453,18 @@ def _define_class():
             return e.major, e.minor, mi.Float(level), mi.Float(count)
 
         def mean(self):
-            return mi.Float(self._mean)
+            mean = mi.Float(self._mean)
+            if dr.is_jit_v(mi.Float) and dr.grad_enabled(self.lookups.buf):
+                # The float64 mean's value, the top level's gradient (the
+                # same linear function of the texels, up to rounding).
+                top = self.lookups.offsets[-1]
+                if self.channels == 1:
+                    lum = dr.gather(mi.Float, self.lookups.buf, mi.UInt32(top))
+                else:
+                    t = dr.gather(mi.Vector4f, self.lookups.buf, mi.UInt32(top))
+                    lum = mi.luminance(mi.Color3f(t.x, t.y, t.z))
+                mean = mean + (lum - dr.detach(lum))
+            return mean
 
         def max(self):
             return mi.Float(float(np.max(self.texels)))

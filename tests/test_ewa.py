@@ -63,7 +63,7 @@ def test01_matches_brute_force_convolution(variants_rgb, wrap_mode, reconstructi
     n = 500 if dr.is_jit_v(mi.Float) else 120
     uv, jac = random_footprints(rng, n)
     tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data),
-                        "wrap_mode": wrap_mode, "max_eccentricity": 1e4,
+                        "wrap_mode": wrap_mode, "max_eccentricity": 1e4, "radius": 0.5,
                         "max_minor_texels": 1e4, "reconstruction": reconstruction})
     got = evaluate(tex, uv, jac)
     ref = np.array([brute_force(data, u, j, wrap_mode, reconstruction=reconstruction)
@@ -92,7 +92,7 @@ def level_colour_texture(size=64):
     texture-filtersize idea): a lookup's value is the level it used."""
     tex = mi.load_dict({"type": "ellipse_bitmap",
                         "data": mi.TensorXf(np.zeros((size, size, 1), np.float32)),
-                        "max_eccentricity": 64.0, "max_minor_texels": 2.0})
+                        "max_eccentricity": 64.0, "max_minor_texels": 2.0, "radius": 0.5})
     levels = [np.full(lv.shape, float(i), np.float32) for i, lv in enumerate(tex.pyramid.levels)]
     tex.set_levels(levels)
     return tex
@@ -130,7 +130,7 @@ def test04_eccentricity_clamp_enlarges_minor(variant_llvm_ad_rgb):
     """Above max_eccentricity the minor becomes major / max_eccentricity."""
     tex = level_colour_texture()
     tex_clamped = mi.load_dict({"type": "ellipse_bitmap", "max_eccentricity": 4.0,
-                                "max_minor_texels": 2.0,
+                                "max_minor_texels": 2.0, "radius": 0.5,
                                 "data": mi.TensorXf(np.zeros((64, 64, 1), np.float32))})
     tex_clamped.set_levels([np.full(lv.shape, float(i), np.float32)
                             for i, lv in enumerate(tex.pyramid.levels)])

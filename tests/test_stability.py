@@ -52,6 +52,8 @@ def _report():
 
 
 def _tex(data, **kw):
+    # The suite's Jacobians (_jac_rot) are made for a footprint radius of 0.5.
+    kw.setdefault("radius", 0.5)
     return mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(np.asarray(data, np.float32)),
                              **kw))
 
@@ -147,14 +149,14 @@ def test04_footprints_at_level_boundaries(variant_llvm_ad_rgb, shape):
     h, w = shape
     data = np.random.default_rng(4).random((h, w, 1)).astype(np.float32)
     tex = _tex(data, filter_type="ewa")
-    m = tex.settings["max_minor_texels"]
+    m, r = tex.settings["max_minor_texels"], tex.settings["radius"]
     top = tex.pyramid.level_count - 1
     uv = np.array([[0.37, 0.81]], np.float32)
     for k in range(0, top + 1):
         rho = m * 2.0 ** k * np.array([1 - 1e-5, 1.0, 1 + 1e-5])
         if rho[0] < 1:          # magnified: bilinear, no level boundary
             continue
-        jac = np.stack([rho / (0.5 * w), 0 * rho, 0 * rho, rho / (0.5 * h)], 1).astype(np.float32)
+        jac = np.stack([rho / (r * w), 0 * rho, 0 * rho, rho / (r * h)], 1).astype(np.float32)
         uvs = np.repeat(uv, 3, 0)
         _check(tex, data, uvs, jac)
         out = evaluate(tex, uvs, jac, "eval_1")[:, 0]
@@ -163,7 +165,7 @@ def test04_footprints_at_level_boundaries(variant_llvm_ad_rgb, shape):
         assert abs(level[1] - k) < 1e-4 and level[0] <= level[1] <= level[2], (k, level)
         assert np.ptp(out) < 1e-3, (k, out)
     # Beyond the top: exactly the mean.
-    jac = np.array([[m * 2.0 ** (top + 3) / (0.5 * w), 0, 0, m * 2.0 ** (top + 3) / (0.5 * h)]],
+    jac = np.array([[m * 2.0 ** (top + 3) / (r * w), 0, 0, m * 2.0 ** (top + 3) / (r * h)]],
                    np.float32)
     assert evaluate(tex, uv, jac, "eval_1")[0, 0] == tex.pyramid.levels[-1][0, 0, 0]
 
