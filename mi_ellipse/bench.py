@@ -48,9 +48,11 @@ from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneErr
 
 __all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "run_bench", "root_message",
            "release_scenes", "unload",
-           "DEFAULT_ALPHA", "SETTING_KEYS"]
+           "DEFAULT_RADIUS", "DEFAULT_ALPHA", "SETTING_KEYS"]
 
-#: ``alpha`` of ellipse_bitmap when a scene does not set it (the plugin's default).
+#: ``radius``/``alpha`` of the Gaussian reference when a scene does not set them
+#: (ellipse_bitmap's defaults; these copies only serve scenes without it).
+DEFAULT_RADIUS = 0.8
 DEFAULT_ALPHA = 2.0
 #: The ellipse_bitmap settings the benchmark varies (scene ``<default>`` names).
 SETTING_KEYS = ("radius", "max_eccentricity", "max_minor_texels")
@@ -116,14 +118,14 @@ class Plan:
 QUICK = Plan(
     builtin_spp=(1, 4, 16, 64, 256),
     ours_spp=(1, 4, 16),
-    sweeps=(("ewa", "radius", (0.7, 0.8, 1.0), (1,)),
+    sweeps=(("ewa", "radius", (0.5, 0.7, 1.0), (1,)),
             ("ewa", "max_eccentricity", (16.0,), (1,))),
     reference=ReferenceSpec(spp=4096, supersample=8),
 )
 FULL = Plan(
     builtin_spp=(1, 2, 4, 8, 16, 32, 64, 128, 256),
     ours_spp=(1, 4, 16),
-    sweeps=(("ewa", "radius", (0.35, 0.7, 0.8, 0.9, 1.0), (1, 4, 16)),
+    sweeps=(("ewa", "radius", (0.35, 0.5, 0.7, 0.9, 1.0), (1, 4, 16)),
             ("ewa", "max_eccentricity", (4.0, 16.0, 32.0), (1, 4)),
             ("ewa", "max_minor_texels", (0.5, 2.0, 4.0), (1, 4)),
             ("anisotropic", "max_eccentricity", (4.0, 16.0), (1,))),
@@ -143,7 +145,7 @@ def _settings_of(scene: SceneFile, params: Mapping[str, str], method: Method) ->
 def _gaussian_of(scene: SceneFile, params: Mapping[str, str], settings: Mapping[str, float]
                  ) -> str:
     values = {**scene.defaults, **params}
-    radius = settings.get("radius", float(values.get("radius", 0.5)))
+    radius = settings.get("radius", float(values.get("radius", DEFAULT_RADIUS)))
     alpha = float(values.get("alpha", DEFAULT_ALPHA))
     return gaussian_name(radius, alpha)
 

@@ -16,7 +16,7 @@
     spp               samples per pixel                             (1)
     res, res_y        film width, height; mi-ellipse sets res_y = 3/4 res
                       when only res is given                        (256, 192)
-    radius            EWA footprint radius in pixels                (0.5)
+    radius            EWA footprint radius in pixels                (0.8)
     max_eccentricity  clamp of major/minor radius                   (8)
     max_minor_texels  texels on the minor radius before a coarser level (1)
     (the last three: ellipse_bitmap's defaults; tests/test_cli.py checks that
@@ -31,7 +31,7 @@
     <default name="spp" value="1"/>
     <default name="res" value="256"/>
     <default name="res_y" value="192"/>
-    <default name="radius" value="0.5"/>
+    <default name="radius" value="0.8"/>
     <default name="max_eccentricity" value="8"/>
     <default name="max_minor_texels" value="1"/>
 

@@ -12,7 +12,7 @@
   vertical), and u wraps around the seam at angle 0.
 
   Parameters (-D key=value): filter_type (ewa), spp (1), res, res_y (256, 192),
-  radius (0.5), max_eccentricity (8), max_minor_texels (1), see plane.xml;
+  radius (0.8), max_eccentricity (8), max_minor_texels (1), see plane.xml;
   projection uv|cylinder (uv). Mitsuba's bitmap (the benchmark's baseline and
   reference) always uses the shape's uv, which is the same mapping.
 
@@ -24,7 +24,7 @@
     <default name="spp" value="1"/>
     <default name="res" value="256"/>
     <default name="res_y" value="192"/>
-    <default name="radius" value="0.5"/>
+    <default name="radius" value="0.8"/>
     <default name="max_eccentricity" value="8"/>
     <default name="max_minor_texels" value="1"/>
     <default name="projection" value="uv"/>

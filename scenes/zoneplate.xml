@@ -10,7 +10,7 @@
   or too lopsided shows as moiré rings.
 
   Parameters (-D key=value): filter_type (ewa), spp (1), res, res_y (256, 192),
-  radius (0.5), max_eccentricity (8), max_minor_texels (1); see plane.xml.
+  radius (0.8), max_eccentricity (8), max_minor_texels (1); see plane.xml.
 
   Run:  mi-ellipse compare scenes/zoneplate.xml -o out/zoneplate
   Texture: ../cache/textures/zoneplate.png, written by mi-ellipse (or `mi-ellipse textures`).
@@ -20,7 +20,7 @@
     <default name="spp" value="1"/>
     <default name="res" value="256"/>
     <default name="res_y" value="192"/>
-    <default name="radius" value="0.5"/>
+    <default name="radius" value="0.8"/>
     <default name="max_eccentricity" value="8"/>
     <default name="max_minor_texels" value="1"/>
 
