@@ -134,11 +134,31 @@ FULL = Plan(
 )
 
 
+#: Filter types that follow the GPU convention of a footprint one pixel wide
+#: (radius 0.5, their best setting on every scene): unless a run sets
+#: ``radius`` itself (a sweep or -D), they get this instead of the scene's
+#: default, which is EWA's (0.8).
+GPU_FILTERS = ("trilinear", "anisotropic")
+GPU_RADIUS = 0.5
+
+
+def _method_overrides(scene: SceneFile, params: Mapping[str, str], method: Method
+                      ) -> Dict[str, str]:
+    """The parameters ``method`` sets on top of the scene's and the user's."""
+    over = {k: str(v) for k, v in method.settings}
+    if (not method.builtin and method.filter_type in GPU_FILTERS and "radius" not in over
+            and "radius" in scene.defaults
+            and float(params.get("radius", scene.defaults["radius"]))
+            == float(scene.defaults["radius"])):
+        over["radius"] = str(GPU_RADIUS)
+    return over
+
+
 def _settings_of(scene: SceneFile, params: Mapping[str, str], method: Method) -> Dict[str, float]:
     """The full ellipse settings a run uses (scene defaults + overrides)."""
     if method.builtin:
         return {}
-    values = {**scene.defaults, **params, **{k: str(v) for k, v in method.settings}}
+    values = {**scene.defaults, **params, **_method_overrides(scene, params, method)}
     return {k: float(values[k]) for k in SETTING_KEYS if k in values}
 
 
@@ -161,7 +181,7 @@ def scene_for(scene: SceneFile, method: Method, params: Mapping[str, str]
                              f"method {method.name} needs one")
         target = scene
     p = {k: v for k, v in params.items() if k in target.defaults}
-    p.update({k: str(v) for k, v in method.settings})
+    p.update(_method_overrides(scene, params, method))
     if "filter_type" not in target.defaults:
         raise SceneError(f"scene '{scene.path}' declares no 'filter_type' parameter; the "
                          "benchmark switches filters through it")
