@@ -345,7 +345,7 @@ def _define_class():
             self.footprint_aovs = bool(props.get("footprint_aovs", False))
             self._axis = None      # camera axis of the sensor being rendered
             self._near_clip = 0.0  # ... and its near-clip distance
-            self._gate = {}        # scene id -> footprint textures
+            self._gate = {}        # scene id -> (its shapes, footprint textures)
 
         # ------------------------------------------------------------ set-up
         def aov_names(self):
@@ -354,11 +354,16 @@ def _define_class():
         def footprint_textures(self, scene):
             """Footprint-needing textures of ``scene`` with their shapes
             (cached per scene; see :func:`footprint_textures`)."""
-            key = id(scene)
-            entry = self._gate.get(key)
-            if entry is None or entry[0] is not scene:
-                entry = (scene, footprint_textures(scene))
-                self._gate = {key: entry}      # keep only the last scene alive
+            # Keyed by the scene's shapes, not the scene: holding the scene
+            # (which owns this integrator) would be a reference cycle through
+            # C++ that keeps every loaded scene, and its emitters in every
+            # emitter dispatch, alive. Shapes don't own their scene.
+            shapes = tuple(scene.shapes())
+            entry = self._gate.get(id(scene))
+            if (entry is None or len(entry[0]) != len(shapes)
+                    or any(a is not b for a, b in zip(entry[0], shapes))):
+                entry = (shapes, footprint_textures(scene))
+                self._gate = {id(scene): entry}  # only the last scene's
             return entry[1]
 
         def _aov_pairs(self, scene):
