@@ -11,14 +11,17 @@ setup(
     packages=["mi_ellipse", "mi_ellipse.plugins"],
     package_dir={"mi_ellipse": "mi_ellipse", "mi_ellipse.plugins": "plugins"},
     install_requires=[
-        "mitsuba==3.9.1",
-        "drjit==1.5.0",
-        "numpy>=1.24",
-        "OpenEXR>=3.2",
+        "mitsuba==3.9.1",         # the renderer we extend
+        "drjit==1.5.0",           # its JIT compiler: the filter is Dr.Jit code
+        "numpy>=1.24",            # texel loading, pyramid build, metrics
+        "OpenEXR>=3.2",           # cached references and mip-mapped textures
+        # The comparison/benchmark is the main job (`make demo`):
+        "matplotlib>=3.7",        # figures: side by side, crops, heat maps, plot
+        "flip-evaluator>=1.2",    # NVIDIA's FLIP perceptual error
+        "tqdm>=4.60",             # progress bars for long renders
     ],
     extras_require={
-        "test": ["pytest>=7", "hypothesis>=6"],
-        "bench": ["matplotlib>=3.7", "flip-evaluator>=1.2", "tqdm>=4.60"],
+        "test": ["pytest>=7", "hypothesis>=6"],  # test runner, property tests
     },
     entry_points={"console_scripts": ["mi-ellipse=mi_ellipse.cli:main"]},
 )

@@ -6,6 +6,7 @@
     mi-ellipse compare SCENE [--filters nearest,bilinear,trilinear,anisotropic,ewa] -o DIR
     mi-ellipse bench [--quick] [--scene SCENE] --out DIR
     mi-ellipse textures [--out DIR] [--force]
+    mi-ellipse selftest [--lookups N] [--json]
 
 ``-D key=value`` sets a scene ``<default>`` parameter (``mi-ellipse render
 scenes/plane.xml -D filter_type=bilinear``); an unknown key is an error that
@@ -166,6 +167,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder (default: cache/textures in the repository, where the "
                         "scenes look)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
+
+    p = sub.add_parser("selftest", help="randomized stability check of the filters",
+                       description="Run the compact stability suite (mi_ellipse.selftest): "
+                                   "random and adversarial lookups in every filter type; "
+                                   "print cases, failures and loop counts.")
+    p.add_argument("--lookups", type=_positive_int, default=4000, metavar="N",
+                   help="random lookups per configuration (default: 4000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variant", default=DEFAULT_VARIANT)
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     return parser
 
 
@@ -295,6 +306,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return _cmd_compare(args)
         if args.command == "bench":
             return _cmd_bench(args, argv)
+        if args.command == "selftest":
+            from . import selftest
+            rest = ["--lookups", str(args.lookups), "--seed", str(args.seed),
+                    "--variant", args.variant] + (["--json"] if args.json else [])
+            return selftest.main(rest)
         return _cmd_textures(args)
     except (CLIError, SceneError) as e:
         sub = parser._subparsers._group_actions[0].choices[args.command]
