@@ -31,9 +31,20 @@ _UV_REDUCE = 1024.0
 _FAR_TEXELS = float(2 ** 22)
 
 
-# Texels of a row handled per loop iteration in EWA (measured: 2 is fastest
-# on AVX2, see mi_ellipse.bench_filter).
-_UNROLL = 2
+# Reverse-mode AD of the filter loops: -1 selects Dr.Jit's "sum-style" path,
+# which replays the loop once and propagates the output gradient into each
+# iteration's increment. It is exact here because the differentiable state
+# (``acc``) only ever has terms added to it (the filters are linear in the
+# texels, the weights do not depend on them); it needs no trajectory storage
+# (a positive bound would store every iteration's state, ~120 iterations per
+# EWA lane). Forward mode needs no hint.
+_SUM_LOOP = -1
+
+# Texels of a row handled per loop iteration in EWA (measured with
+# mi_ellipse.bench_filter on AVX2: 1 -> 2 -> 3 cut the lookup time by about
+# 35% and 10%; 4 gained nothing more).
+_UNROLL = 3
+_LOG2_E = 1.4426950408889634
 
 
 def blend(a, b, t):
@@ -58,10 +69,18 @@ class Lookups:
         self.vec4 = mi.Vector4f if _is_jit() else dr.scalar.Array4f
         self.texel_type = mi.Float if self.channels == 1 else self.vec4
         if _is_jit():
-            self.buf = mi.Float(pyramid.flat)
+            # The Dr.Jit-built buffer keeps the AD graph back to the texels.
+            flat_jit = getattr(pyramid, "flat_jit", None)
+            self.buf = flat_jit if flat_jit is not None else mi.Float(pyramid.flat)
         else:
             # Scalar variants: plain indexing (Dr.Jit has no scalar gather).
             self.buf = pyramid.flat.reshape(-1, self.channels_of(pyramid))
+        # Dr.Jit 1.5 cannot differentiate a 4-wide packet gather inside a
+        # symbolic loop in reverse mode ("jit_var_schedule(): not permitted",
+        # or "dirty variable" in a bigger kernel): with gradients tracked,
+        # RGB texels are fetched as three scalar gathers (the padding is 0).
+        self.split_gathers = (_is_jit() and self.channels == 4
+                              and dr.grad_enabled(self.buf))
         # Per-level tables, gathered per lane when the level varies.
         self.widths = [w for w, _ in pyramid.sizes]
         self.heights = [h for _, h in pyramid.sizes]
@@ -117,8 +136,26 @@ class Lookups:
 
     def gather(self, xw, yw, width, offset, active):
         """Decoded texel at wrapped (in-range) float coordinates."""
-        idx = offset + mi.UInt32(dr.fma(yw, width, xw))
+        return self.gather_index(offset + mi.UInt32(dr.fma(yw, width, xw)), active)
+
+    def step_wrapped(self, xw, x, n, inv_n):
+        """The wrapped coordinate of ``x``, knowing ``xw`` is that of x - 1:
+        cheaper than :meth:`wrap` for repeat and clamp."""
+        if self.wrap_mode == "repeat":
+            xw = xw + 1.0
+            return dr.select(xw >= n, xw - n, xw)
+        if self.wrap_mode == "clamp":
+            return dr.clip(x, 0.0, n - 1.0)
+        return self.wrap(x, n, inv_n)
+
+    def gather_index(self, idx, active):
+        """Decoded texel ``idx`` (in texels) of the flat buffer."""
         if _is_jit():
+            if self.split_gathers:
+                base = idx * 4
+                texel = self.vec4(*[dr.gather(mi.Float, self.buf, base + c, active)
+                                    for c in range(3)], 0.0)
+                return self.decode(texel)
             return self.decode(dr.gather(self.texel_type, self.buf, idx, active))
         row = self.buf[int(idx)] if active else np.zeros(self.channels, np.float32)
         texel = float(row[0]) if self.channels == 1 else self.vec4(*[float(v) for v in row])
@@ -211,7 +248,8 @@ class Lookups:
         k, acc = dr.while_loop(
             state=(mi.Float(1.0), self.zero()),
             cond=lambda k, acc: active & (k < taps),
-            body=body, labels=("k", "acc"), label="anisotropic_taps")
+            body=body, labels=("k", "acc"), label="anisotropic_taps",
+            max_iterations=_SUM_LOOP)
         return ref + acc / taps, taps
 
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
@@ -251,6 +289,7 @@ class Lookups:
             cy = dr.fma(uy, height, -0.5)
         ey = dr.sqrt(syy)
         w_edge = dr.exp(-alpha)
+        exp2_scale = -alpha * _LOG2_E  # exp(-alpha q) = exp2(exp2_scale q)
 
         def span(y):
             # x range of row y inside the ellipse: solve q(dx, dy) = 1.
@@ -273,15 +312,17 @@ class Lookups:
             # the price of (_UNROLL - 1) / 2 masked slots per row on average.
             dy = y - cy
             q_row, qb_row = qc * dy * dy, qb * dy
-            yw = self.wrap(y, height, inv_h)
+            row = offset + mi.UInt32(self.wrap(y, height, inv_h) * width)
+            xw = self.wrap(x, width, inv_w)
             for k in range(_UNROLL):
                 xk = x + float(k)
+                if k:
+                    xw = self.step_wrapped(xw, xk, width, inv_w)
                 inside = xk <= x_end
                 dx = xk - cx
                 q = dr.fma(dr.fma(qa, dx, qb_row), dx, q_row)
-                w = dr.select(inside & (q < 1.0), dr.exp(-alpha * q) - w_edge, 0.0)
-                texel = self.gather(self.wrap(xk, width, inv_w), yw, width, offset,
-                                    active & (w > 0))
+                w = dr.select(inside & (q < 1.0), dr.exp2(exp2_scale * q) - w_edge, 0.0)
+                texel = self.gather_index(row + mi.UInt32(xw), active & (w > 0))
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
                 count = count + dr.select(inside, 1, 0)
@@ -298,7 +339,7 @@ class Lookups:
             state=(x_start, x_end, y_start, self.zero(), mi.Float(0.0), mi.UInt32(0)),
             cond=lambda x, x_end, y, acc, wsum, count: active & (y <= y_end),
             body=body, labels=("x", "x_end", "y", "acc", "wsum", "count"),
-            label="ewa_texels")
+            label="ewa_texels", max_iterations=_SUM_LOOP)
         _, _, _, acc, wsum, count = state
         return ref, acc, wsum, count
 
