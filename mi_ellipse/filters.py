@@ -239,7 +239,10 @@ class Lookups:
             return self.trilinear(uv + axis * (2.0 * (k + 0.5) / taps - 1.0), lvl, mask)
 
         # Average as differences to the first tap (exact for constants).
-        ref = tap(0.0, active)
+        # The loop sees it detached (see ewa_level); its gradient, 1 / taps,
+        # is added after the loop.
+        ref_ad = tap(0.0, active)
+        ref = dr.detach(ref_ad)
 
         def body(k, acc):
             acc = acc + (tap(k, active) - ref)
@@ -250,7 +253,8 @@ class Lookups:
             cond=lambda k, acc: active & (k < taps),
             body=body, labels=("k", "acc"), label="anisotropic_taps",
             max_iterations=_SUM_LOOP)
-        return ref + acc / taps, taps
+        # (ref_ad - ref) is 0 with ref_ad's gradient: the value is unchanged.
+        return ref + acc / taps + (ref_ad - ref) / taps, taps
 
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
@@ -303,8 +307,12 @@ class Lookups:
         x_start, x_end = span(y_start)
         # Average differences to the texel nearest the centre: a constant
         # texture then gives exactly its value (sum(w c) / sum(w) would be
-        # off by rounding), and HDR values keep their precision.
-        ref = self.fetch(dr.round(cx), dr.round(cy), table, active)
+        # off by rounding), and HDR values keep their precision. It carries
+        # no gradient: d value / d ref = 1 - wsum / wsum = 0, and detached
+        # it is no differentiable input of the loop (inside a C++ AD
+        # integrator's loop Dr.Jit 1.5 miscompiled one: "Instruction does
+        # not dominate all uses").
+        ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
         def body(x, x_end, y, acc, wsum, count):
             # _UNROLL texels of the row per iteration: the per-iteration work

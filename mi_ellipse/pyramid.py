@@ -6,6 +6,11 @@ reduced into a pyramid of levels that all cover the same uv square [0, 1]^2,
 and finally packed into one flat buffer (RGB padded to RGBA so that a texel is
 one 4-wide packet gather) with a per-level offset table.
 
+Two builds, one result: :func:`build_levels` (numpy; scalar variants,
+ready-made levels, spectral coefficients) and :func:`pack_levels_jit` (Dr.Jit
+gathers and sums; JIT variants), which keeps the automatic-differentiation
+graph from the level-0 texels to every packed texel and is the faster one.
+
 Why a fractional box filter: for a level of odd size ``n`` the next level has
 ``ceil(n / 2)`` texels, each covering ``n / ceil(n / 2)`` finer texels, so the
 levels keep covering exactly [0, 1] (texel ``i`` of a ``w``-wide level is
@@ -16,6 +21,7 @@ because the coverage never leaves the image.
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -160,11 +166,14 @@ def _box_matrix(n_fine: int, n_coarse: int) -> np.ndarray:
     return m
 
 
+@functools.lru_cache(maxsize=128)
 def _box_taps(n_fine: int, n_coarse: int):
     """The non-zero entries of :func:`_box_matrix`, row by row: fine indices
     and weights, both (n_coarse, k), k <= 3 (a coarse texel spans at most two
     finer ones), zero-weight padding. Multiplying by the dense matrix costs
-    O(n^3) (38 s for a 2048^2 texture, ~40 min for 8192^2); the taps O(n^2)."""
+    O(n^3) (38 s for a 2048^2 texture, ~40 min for 8192^2); the taps O(n^2).
+    Cached per size (the pyramid is rebuilt at every optimisation step);
+    callers must not modify the arrays."""
     scale = n_fine / n_coarse
     rows = []
     for i in range(n_coarse):
@@ -204,18 +213,91 @@ def build_levels(texels: np.ndarray):
     return levels
 
 
+def _reduce_axis_jit(src, width, height, n_out, axis):
+    """One separable pass of :func:`downsample` in Dr.Jit: reduce the
+    (height, width) texels ``src`` to ``n_out`` along ``axis`` ("x" or "y")
+    with the taps of :func:`_box_taps`, gathered and summed in the order
+    numpy sums them. Sizes are opaque, so a new size does not recompile."""
+    import drjit as dr
+    import mitsuba as mi
+
+    UInt32, Float64 = mi.UInt32, dr.float64_array_t(mi.Float)
+    texel64 = dr.float64_array_t(type(src))
+    w_out, h_out = (n_out, height) if axis == "x" else (width, n_out)
+    idx, wgt = _box_taps(width if axis == "x" else height, n_out)
+    o = dr.arange(UInt32, w_out * h_out)
+    y = o // dr.opaque(UInt32, w_out)
+    x = o - y * dr.opaque(UInt32, w_out)
+    coord = x if axis == "x" else y
+    acc = None
+    for t in range(idx.shape[1]):
+        j = dr.gather(UInt32, UInt32(idx[:, t].astype(np.uint32)), coord)
+        weight = dr.gather(Float64, Float64(wgt[:, t]), coord)
+        index = (y * dr.opaque(UInt32, width) + j) if axis == "x" else \
+            (j * dr.opaque(UInt32, width) + x)
+        term = texel64(dr.gather(type(src), src, index)) * weight
+        acc = term if acc is None else acc + term
+    return acc
+
+
+def pack_levels_jit(level0, width: int, height: int, channels: int):
+    """Dr.Jit twin of :func:`build_levels` + :class:`Pyramid` packing.
+
+    ``level0`` is the flat (height, width, channels) float32 texel array of
+    the active variant (e.g. a ``TensorXf``'s ``.array``, possibly tracked by
+    automatic differentiation). Returns the flat packed buffer (RGB padded to
+    RGBA) built with gathers and sums only, so that gradients flow from any
+    lookup back to ``level0``. Coarse levels are reduced in float64 from the
+    float64 level below, as the numpy build does: the buffers are identical
+    (checked bit for bit). About 20x faster than the numpy build (4096^2 RGB:
+    0.2 s against 4.4 s on 2 cores)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    Float = mi.Float
+    texel = Float if channels == 1 else mi.Vector3f
+    source = dr.unravel(texel, level0) if channels == 3 else Float(level0)
+    parts = [source]
+    current, (w, h) = source, (width, height)
+    for w_next, h_next in level_sizes(width, height)[1:]:
+        if w_next != w:
+            current = _reduce_axis_jit(current, w, h, w_next, "x")
+        if h_next != h:
+            current = _reduce_axis_jit(current, w_next, h, h_next, "y")
+        dr.eval(current)  # the next level gathers from it
+        parts.append(texel(current))
+        w, h = w_next, h_next
+    if channels == 3:
+        parts = [dr.ravel(mi.Vector4f(p.x, p.y, p.z, 0.0)) for p in parts]
+    flat = dr.concat(parts) if len(parts) > 1 else Float(parts[0])
+    dr.eval(flat)
+    return flat
+
+
 class Pyramid:
     """Pyramid levels packed into one flat buffer for fast gathers.
 
     ``channels`` is the stored texel width (1, or 4 for RGB padded to RGBA,
     so one texel is one aligned 4-wide packet). ``offsets[l]`` is the index
     of level ``l``'s first texel (in texels, not floats).
+
+    ``flat_jit`` is the Dr.Jit buffer of a pyramid built by
+    :func:`pack_levels_jit` (JIT variants), else None; ``levels`` and
+    ``flat`` are then numpy copies made from it on first use.
     """
 
-    def __init__(self, texels: np.ndarray, levels=None):
+    def __init__(self, texels: np.ndarray, levels=None, flat_jit=None):
         """Build the pyramid of ``texels``, or take ready-made ``levels``
-        (level 0 first, sizes as :func:`level_sizes`), e.g. from a file."""
+        (level 0 first, sizes as :func:`level_sizes`), e.g. from a file, or
+        the packed buffer ``flat_jit`` made by :func:`pack_levels_jit`."""
         self.height, self.width, self.source_channels = texels.shape
+        self.channels = 1 if self.source_channels == 1 else 4
+        self.flat_jit = flat_jit
+        if flat_jit is not None:
+            self.sizes = level_sizes(self.width, self.height)
+            self._set_offsets()
+            self._levels, self._flat = None, None
+            return
         if levels is None:
             levels = build_levels(texels)
         expected = level_sizes(self.width, self.height)
@@ -223,24 +305,45 @@ class Pyramid:
         if got != expected or any(lv.shape[2] != self.source_channels for lv in levels):
             raise ValueError(f"Pyramid: levels must have sizes {expected} and "
                              f"{self.source_channels} channels, got {got}")
-        self.levels = [np.asarray(lv, dtype=np.float32) for lv in levels]
-        self.sizes = [(lv.shape[1], lv.shape[0]) for lv in self.levels]
-        self.channels = 1 if self.source_channels == 1 else 4
-        counts = [w * h for w, h in self.sizes]
-        self.offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-        flat = np.zeros((sum(counts), self.channels), dtype=np.float32)
-        for lv, off in zip(self.levels, self.offsets):
+        self._levels = [np.asarray(lv, dtype=np.float32) for lv in levels]
+        self.sizes = [(lv.shape[1], lv.shape[0]) for lv in self._levels]
+        self._set_offsets()
+        flat = np.zeros((self._counts.sum(), self.channels), dtype=np.float32)
+        for lv, off in zip(self._levels, self.offsets):
             n = lv.shape[0] * lv.shape[1]
             flat[off:off + n, :self.source_channels] = lv.reshape(n, -1)
-        self.flat = flat.reshape(-1)
+        self._flat = flat.reshape(-1)
+
+    def _set_offsets(self):
+        self._counts = np.array([w * h for w, h in self.sizes], dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(self._counts)[:-1]]).astype(np.int64)
+
+    @property
+    def flat(self) -> np.ndarray:
+        if self._flat is None:
+            self._flat = np.array(self.flat_jit.numpy(), dtype=np.float32)
+        return self._flat
+
+    @flat.setter
+    def flat(self, value):
+        self._flat = value
+
+    @property
+    def levels(self):
+        if self._levels is None:
+            flat = self.flat.reshape(-1, self.channels)
+            self._levels = [
+                flat[off:off + w * h, :self.source_channels].reshape(h, w, -1).copy()
+                for (w, h), off in zip(self.sizes, self.offsets)]
+        return self._levels
 
     @property
     def level_count(self) -> int:
-        return len(self.levels)
+        return len(self.sizes)
 
     @property
     def nbytes(self) -> int:
-        return self.flat.nbytes
+        return int(self._counts.sum()) * self.channels * 4
 
     def mean(self) -> np.ndarray:
         """Mean texel (the 1x1 top level), per source channel."""

@@ -12,6 +12,7 @@ import numpy as np
 
 from mi_ellipse.ellipse import Ellipse, ellipse_axes, logical_not
 from mi_ellipse.filters import WRAP_MODES, Lookups
+from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
 from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels, pack_levels_jit
 
@@ -84,6 +85,8 @@ def _define_class():
          * - filename
            - |string|
            - Filename of the bitmap to be loaded (any format ``mi.Bitmap`` reads).
+             A tiled, mip-mapped OpenEXR (``MIPMAP_LEVELS``, as ``maketx`` or
+             ``mi-ellipse maketx`` write) brings its own pyramid levels.
          * - bitmap
            - :monosp:`Bitmap object`
            - Initialize with a Bitmap object instead of a file (Python only).
@@ -188,9 +191,28 @@ def _define_class():
 
         The pyramid is built at load in linear space with an exact fractional
         box filter (odd sizes keep every row and column), and rebuilt when
-        ``data`` changes through ``mi.traverse``. In spectral variants each
+        ``data`` changes through ``mi.traverse``. A mip-mapped EXR's levels
+        are used as they are when their sizes are ours (halving rounded up;
+        ``mi-ellipse maketx`` writes such files), else the pyramid is built
+        with a warning; a file with missing levels is an error. Ready-made
+        levels are not differentiable (until ``data`` is set). In spectral variants each
         texel is upsampled with Mitsuba's sRGB model before being weighted,
         as ``bitmap`` does; coarse levels are upsampled from their linear RGB.
+
+        Differentiable (JIT variants): the pyramid is built from ``data`` with
+        Dr.Jit gathers and sums (identical to the numpy build, bit for bit),
+        so every lookup, filtered ones included, has gradients with respect
+        to the level-0 texels, in reverse and forward mode, as in Mitsuba's
+        tutorials: ``dr.enable_grad(params['data'])`` (or ``mi.ad.Adam``),
+        ``params.update()``, render, ``dr.backward``. The graph from
+        ``data`` to the pyramid is consumed by one propagation (Dr.Jit's
+        default flags), so call ``params.update()`` before the next one. The
+        loops replay once in reverse mode (no stored trajectory; the filters
+        are linear in the texels). ``tests/test_differentiable.py`` checks
+        gradients against finite differences and the EWA kernel weights.
+        Not differentiable: ready-made levels and spectral coefficients
+        (``raw=false`` in spectral variants). Gradients with respect to uv or
+        the footprint are not tested.
 
         .. tab-set-code::
 
@@ -225,6 +247,12 @@ def _define_class():
                              for k in DEFAULTS}
             self.needs_footprint = self.filter_type in FOOTPRINT_FILTERS
             texels, self.source = load_texels(props, name)
+            # A mip-mapped EXR's own levels (mi_ellipse.mipmap_exr), else None.
+            levels = texture_levels(str(mi.file_resolver().resolve(str(props['filename']))),
+                                    texels, name, lambda m: mi.Log(mi.LogLevel.Warn, m),
+                                    str(props.get('format', 'auto'))) \
+                if 'filename' in props else None
+            self.levels_from_file = levels is not None
             self.projection = _choice(props, "projection", "uv", PROJECTIONS, name)
             if "projection_transform" in props:
                 m = np.array(props["projection_transform"].matrix, dtype=np.float64)
@@ -238,7 +266,7 @@ def _define_class():
             self._to_local = mi.Transform4f(local)
             self.to_uv_matrix = _to_uv_matrix(props)
             self._set_transform(self.to_uv_matrix)
-            self._build(texels)
+            self._build(texels, levels)
 
         # ----------------------------------------------------------- set-up
         def _set_transform(self, m):
