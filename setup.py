@@ -22,6 +22,8 @@ setup(
     ],
     extras_require={
         "test": ["pytest>=7", "hypothesis>=6"],  # test runner, property tests
+        # OpenImageIO's TextureSystem as a benchmark peer (oiio:default), maketx interop
+        "oiio": ["openimageio>=3.2"],
     },
     entry_points={"console_scripts": ["mi-ellipse=mi_ellipse.cli:main"]},
 )

@@ -8,7 +8,9 @@ Command lines (from the repository root)::
 For every method — Mitsuba's ``bitmap`` nearest and bilinear supersampled at
 1…256 spp (the price of accuracy by supersampling), and each ``ellipse_bitmap``
 filter type at 1, 4, 16 spp plus a few settings of ``radius``,
-``max_eccentricity`` and ``max_minor_texels`` — it measures the render time
+``max_eccentricity`` and ``max_minor_texels``, and OpenImageIO's
+TextureSystem as a peer (``oiio:default``, :mod:`mi_ellipse.oiio_peer`; an
+optional extra, skipped with a note without it) — it measures the render time
 (median of 3 renders after a warm-up render; one scene configuration loaded at
 a time, the sample count and seed changed through ``mi.render``) and the error
 against two cached converged references (:mod:`mi_ellipse.reference`):
@@ -22,7 +24,9 @@ against two cached converged references (:mod:`mi_ellipse.reference`):
 
 Writes ``bench.json`` (a list of records: ``scene``, ``method``,
 ``settings``, ``spp``, ``seconds``, ``rmse``, ``flip``, ``reference``, and
-``seconds_spread`` = [min, max] of the timed renders), ``bench.md`` (tables,
+``seconds_spread`` = [min, max] of the timed renders; the peer's add
+``lookup_seconds``, ``aov_seconds``, ``direct_fraction``, ``missed_fraction``
+and ``timing``), ``bench.md`` (tables,
 the equal-error speed-up, the targets of issue 5) and ``accuracy_vs_time.png``.
 """
 from __future__ import annotations
@@ -43,6 +47,7 @@ import numpy as np
 
 from .metrics import equal_error, flip, pareto_front, rmse
 from .reference import BOX, ReferenceSpec, gaussian_name, get_reference
+from .oiio_peer import METHOD as PEER_METHOD
 from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneError, SceneFile,
                      builtin_twin, load_scene, plugins_available, render_timed)
 
@@ -78,14 +83,20 @@ class Method:
     def builtin(self) -> bool:
         return self.plugin == "bitmap"
 
+    @property
+    def peer(self) -> bool:
+        """Another renderer's texture filter (``oiio:default``), not a render."""
+        return self.name == PEER_METHOD
+
 
 def parse_method(text: str) -> Method:
-    """``bitmap:<nearest|bilinear>`` or ``ellipse_bitmap:<filter type>``."""
+    """``bitmap:<nearest|bilinear>``, ``ellipse_bitmap:<filter type>`` or
+    ``oiio:default``."""
     plugin, _, ft = text.partition(":")
-    legal = {"bitmap": BUILTIN_FILTERS, ELLIPSE_TEXTURE: ELLIPSE_FILTERS}
+    legal = {"bitmap": BUILTIN_FILTERS, ELLIPSE_TEXTURE: ELLIPSE_FILTERS, "oiio": ("default",)}
     if plugin not in legal or ft not in legal[plugin]:
         options = [f"bitmap:{f}" for f in BUILTIN_FILTERS] + \
-                  [f"{ELLIPSE_TEXTURE}:{f}" for f in ELLIPSE_FILTERS]
+                  [f"{ELLIPSE_TEXTURE}:{f}" for f in ELLIPSE_FILTERS] + [PEER_METHOD]
         raise ValueError(f"unknown method '{text}', must be one of: {', '.join(options)}")
     return Method(text)
 
@@ -156,7 +167,7 @@ def _method_overrides(scene: SceneFile, params: Mapping[str, str], method: Metho
 
 def _settings_of(scene: SceneFile, params: Mapping[str, str], method: Method) -> Dict[str, float]:
     """The full ellipse settings a run uses (scene defaults + overrides)."""
-    if method.builtin:
+    if method.builtin or method.peer:
         return {}
     values = {**scene.defaults, **params, **_method_overrides(scene, params, method)}
     return {k: float(values[k]) for k in SETTING_KEYS if k in values}
@@ -207,6 +218,32 @@ def measure(mi_scene, spp: int, refs: Mapping[str, np.ndarray], repeats: int = R
                 per.append((rmse(img, ref), flip(img, ref)))
         scores[name] = (float(np.mean([p[0] for p in per])), float(np.mean([p[1] for p in per])))
     return scores, statistics.median(times), (min(times), max(times)), images[0]
+
+
+#: How the peer's ``seconds`` are to be read (a field of its records).
+PEER_TIMING = ("Python-called TextureSystem lookups, one per pixel: the time of the binding, "
+               "not comparable with render times")
+
+
+def measure_peer(sf: SceneFile, params: Mapping[str, str], refs: Mapping[str, np.ndarray],
+                 cache_dir: Optional[Path] = None):
+    """Render ``sf`` with OIIO's TextureSystem (:func:`oiio_peer.render_peer`);
+    returns ({reference: (rmse, flip)}, the :class:`oiio_peer.PeerResult`)."""
+    from .oiio_peer import render_peer
+    res = render_peer(sf, params, cache_dir)
+    scores = {name: (rmse(res.image, ref), flip(res.image, ref)) for name, ref in refs.items()}
+    # Lit in the reference but not seen directly (the floor in mirror.xml's sphere).
+    ref = refs[BOX] if BOX in refs else next(iter(refs.values()))
+    res.missed_fraction = float(np.mean(res.indirect & (ref.max(axis=2) > 0)))
+    return scores, res
+
+
+def peer_fields(res) -> Dict[str, object]:
+    """The record fields of a peer run besides the common ones."""
+    return {"seconds": res.lookup_seconds, "seconds_spread": [res.lookup_seconds] * 2,
+            "lookup_seconds": res.lookup_seconds, "aov_seconds": res.aov_seconds,
+            "direct_fraction": res.direct_fraction,
+            "missed_fraction": res.missed_fraction, "timing": PEER_TIMING}
 
 
 def root_message(e: BaseException) -> str:
@@ -264,6 +301,18 @@ def methods_of(plan: Plan, scene: SceneFile, only: Optional[Sequence[Method]] = 
     return runs
 
 
+def peer_runs(scene: SceneFile, only: Optional[Sequence[Method]] = None) -> Tuple[list, str]:
+    """([(oiio:default, (1,))] or [], why not): the peer where it applies,
+    OpenImageIO is installed and ``only`` (if given) names it."""
+    from .oiio_peer import MISSING, applies, available
+    if only is not None and PEER_METHOD not in {m.name for m in only}:
+        return [], ""
+    if not available():
+        return [], MISSING
+    reason = applies(scene)
+    return ([], reason) if reason else ([(Method(PEER_METHOD), (1,))], "")
+
+
 def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping[str, str] = {},
               methods: Optional[Sequence[Method]] = None, cache_dir: Optional[Path] = None,
               progress: bool = True, command: str = "", log=print) -> List[dict]:
@@ -288,7 +337,11 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
             notes.append(f"{sf.name}: {', '.join(missing)} not available in variant "
                          f"{mi.variant()}; only Mitsuba's bitmap was measured.")
             log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
-        todo.append((sf, p, methods_of(plan, sf, methods, ours=ours)))
+        peer, why = peer_runs(sf, methods)
+        if why:
+            notes.append(f"{sf.name}: {PEER_METHOD} not measured: {why}.")
+            log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
+        todo.append((sf, p, methods_of(plan, sf, methods, ours=ours) + peer))
     total = sum(len(s) for _, _, runs in todo for _, s in runs)
     bar = tqdm(total=total, desc="bench", unit="run", disable=not progress, dynamic_ncols=True)
     for sf, p, runs in todo:
@@ -301,13 +354,22 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
                          "path": str(ref.path), "seconds": ref.seconds, "cached": ref.cached,
                          "convergence": {k: ref.convergence(k) for k in sorted(kinds)}})
         for method, spps in runs:
-            target, tp = scene_for(sf, method, p)
+            target, tp = (sf, p) if method.peer else scene_for(sf, method, p)
             settings = _settings_of(sf, p, method)
             gauss = _gaussian_of(sf, p, settings)
             refs = {BOX: ref_images[BOX], gauss: ref_images[gauss]}
             bar.set_postfix_str(f"{sf.name} {method.name} {dict(method.settings) or ''}")
             mi_scene = None
             try:
+                if method.peer:
+                    scores, res = measure_peer(sf, p, refs, cache_dir)
+                    for ref_name, (e, f) in scores.items():
+                        records.append({"scene": sf.name, "method": method.name,
+                                        "settings": settings, "spp": 1, "rmse": e, "flip": f,
+                                        "reference": ref_name, **peer_fields(res)})
+                    bar.update(1)
+                    release_scenes()
+                    continue
                 mi_scene = load_scene(target, tp)
                 for spp in spps:
                     scores, sec, spread, _ = measure(mi_scene, spp, refs)
@@ -330,7 +392,8 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
 
     (out_dir / "bench.json").write_text(json.dumps(records, indent=1))
     defaults = _default_settings(scene_files[0])
-    accuracy_vs_time(records, out_dir / "accuracy_vs_time.png", defaults=defaults,
+    accuracy_vs_time([r for r in records if r["method"] != PEER_METHOD],
+                     out_dir / "accuracy_vs_time.png", defaults=defaults,
                      title=f"Error vs render time, {mi.variant()}, {_machine()}")
     md = bench_markdown(records, ref_info, notes, plan, command, elapsed,
                         {sf.name: _default_settings(sf) for sf in scene_files})
@@ -442,7 +505,8 @@ def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: 
         lines += ["", "| method | settings | spp | time [min–max] | RMSE box | FLIP box | "
                       "RMSE gauss | FLIP gauss | gaussian reference |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        box = _pick(records, scene=scene, reference=BOX)
+        box = [r for r in _pick(records, scene=scene, reference=BOX)
+               if r["method"] != PEER_METHOD]  # the peer has a table of its own
         front = set(id(box[k]) for k in pareto_front([r["seconds"] for r in box],
                                                       [r["rmse"] for r in box]))
         for r in box:
@@ -460,12 +524,57 @@ def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: 
                 f"[{_fmt_s(lo)}–{_fmt_s(hi)}] | {r['rmse']:.5f} | {r['flip']:.4f} | "
                 + (f"{g['rmse']:.5f} | {g['flip']:.4f} | {g['reference']} |" if g else "| | |"))
         lines += ["", "★: on the Pareto front (time, RMSE against box)."]
+        lines += _peer_lines(records, scene, defaults)
     lines += ["", "Plot: `accuracy_vs_time.png` (log-log; dashed: Pareto front)."]
     if defaults_by_scene:
         d = next(iter(defaults_by_scene.values()))
         lines += ["", "Ellipse settings \"defaults\": "
                   + ", ".join(f"{k}={v:g}" for k, v in d.items()) + " (the scenes' <default>s)."]
     return "\n".join(lines) + "\n"
+
+
+def peer_verdict(records, scene, defaults) -> Optional[dict]:
+    """EWA at 1 spp (the scene's settings) against ``oiio:default``, box reference."""
+    peer = _pick(records, scene=scene, method=PEER_METHOD, reference=BOX)
+    ewa = [r for r in _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1,
+                            reference=BOX) if r["settings"] == dict(defaults)]
+    if not peer or not ewa:
+        return None
+    return {"ewa": ewa[0]["rmse"], "oiio": peer[0]["rmse"], "ewa_better": ewa[0]["rmse"] <
+            peer[0]["rmse"]}
+
+
+def _peer_lines(records, scene, defaults) -> List[str]:
+    peer = _pick(records, scene=scene, method=PEER_METHOD)
+    box = [r for r in peer if r["reference"] == BOX]
+    if not box:
+        return []
+    r = box[0]
+    g = next((x for x in peer if x["reference"] != BOX), None)
+    lines = ["", f"**Peer: OpenImageIO's TextureSystem** (`{PEER_METHOD}`): one lookup per "
+             "pixel centre with default `TextureOpt` (wrap modes the scene's) on a texture made "
+             "by OIIO's `make_texture` from the linear texels; uv and `duv_dx`/`duv_dy` from "
+             "Mitsuba's `aov` integrator. Directly visible texture only.", "",
+             "| method | RMSE box | FLIP box | RMSE gauss | FLIP gauss | lookups [s] | "
+             "aov render [s] | lit pixels missed |", "|---|---|---|---|---|---|---|---|",
+             f"| {r['method']} | {r['rmse']:.5f} | {r['flip']:.4f} | "
+             + (f"{g['rmse']:.5f} | {g['flip']:.4f} | " if g else "| | ")
+             + f"{r['lookup_seconds']:.3f} | {r['aov_seconds']:.3f} | "
+             + (f"{100 * r['missed_fraction']:.1f}% |" if r.get("missed_fraction") is not None
+                else "|")]
+    partial = (r.get("missed_fraction") or 0) > 0.01  # e.g. a mirror's reflection
+    v = peer_verdict(records, scene, defaults)
+    if v is not None:
+        lines += ["", f"EWA at 1 spp vs {PEER_METHOD} (box reference): RMSE {v['ewa']:.5f} vs "
+                  f"{v['oiio']:.5f} — EWA **{'more' if v['ewa_better'] else 'less'} "
+                  f"accurate** (the peer's RMSE is {v['oiio'] / v['ewa']:.2f}× EWA's)"
+                  + ("; not like for like, see the note below." if partial else ".")]
+    if partial:
+        lines += ["", f"> The peer misses {100 * r['missed_fraction']:.1f}% of the pixels: they "
+                  "are lit in the reference but do not see the texture directly (e.g. its "
+                  "reflection); they stay black and count in its error."]
+    lines += ["", f"Lookup time: {PEER_TIMING}; not on the plot, not on the Pareto front."]
+    return lines
 
 
 def _best_ewa(records, scene) -> Optional[dict]:

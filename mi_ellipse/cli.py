@@ -3,9 +3,11 @@
 ::
 
     mi-ellipse render SCENE [-D key=value]... [--variant V] [--spp N] -o OUT.exr|.png
-    mi-ellipse compare SCENE [--filters nearest,bilinear,trilinear,anisotropic,ewa] -o DIR
+    mi-ellipse compare SCENE [--filters nearest,bilinear,trilinear,anisotropic,ewa]
+                       [--peers oiio:default] -o DIR
     mi-ellipse bench [--quick] [--scene SCENE] --out DIR
     mi-ellipse textures [--out DIR] [--force]
+    mi-ellipse maketx IN OUT.exr [--raw] [--half] [--tile N] [--compression C]
     mi-ellipse selftest [--lookups N] [--json]
 
 ``-D key=value`` sets a scene ``<default>`` parameter (``mi-ellipse render
@@ -78,6 +80,16 @@ def _builtin_list(text: str):
     return out
 
 
+def _peers(text: str) -> List[str]:
+    from .oiio_peer import METHOD
+    names = [n.strip() for n in text.split(",") if n.strip() and n.strip() != "none"]
+    bad = [n for n in names if n != METHOD]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown peer(s) {', '.join(bad)}; must be "
+                                         f"{METHOD} or none")
+    return names
+
+
 def _crop(text: str):
     try:
         x, y, w, h = (int(v) for v in text.split(","))
@@ -141,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="samples per pixel of the filter types (default: 1)")
     p.add_argument("--crop", type=_crop, default=None, metavar="X,Y,W,H",
                    help="region for crops.png (default: the hardest one)")
+    p.add_argument("--peers", type=_peers, default=[], metavar="LIST",
+                   help="other renderers' texture filters to show beside ours: oiio:default "
+                        "(OpenImageIO's TextureSystem; optional extra: pip install "
+                        "'mi_ellipse[oiio]'), or none (default: none)")
     p.add_argument("-o", "--out", dest="out", type=Path, required=True, metavar="DIR")
     cached(p)
 
@@ -155,7 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "scenes/plane.xml with --quick, all four benchmark scenes otherwise)")
     common(p)
     p.add_argument("--methods", default=None, metavar="LIST",
-                   help="only these methods, e.g. bitmap:bilinear,ellipse_bitmap:ewa")
+                   help="only these methods, e.g. bitmap:bilinear,ellipse_bitmap:ewa; "
+                        "oiio:default is OpenImageIO's TextureSystem (run by default when the "
+                        "optional extra is installed)")
     p.add_argument("--max-spp", type=_positive_int, default=None, metavar="N",
                    help="leave out spp counts above N (for trials)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
@@ -167,6 +185,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder (default: cache/textures in the repository, where the "
                         "scenes look)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
+
+    p = sub.add_parser("maketx", help="write a mip-mapped EXR texture (our pyramid)",
+                       description="Read IN (any image Mitsuba reads), decode it to linear "
+                                   "texels as ellipse_bitmap does, build its pyramid (exact "
+                                   "for odd sizes) and write OUT as a tiled MIPMAP_LEVELS "
+                                   "OpenEXR, which ellipse_bitmap loads without building.")
+    p.add_argument("input", type=Path, metavar="IN")
+    p.add_argument("output", type=Path, metavar="OUT.exr")
+    p.add_argument("--raw", action="store_true",
+                   help="keep the stored values (no sRGB decoding), as the plugin's 'raw'")
+    p.add_argument("--half", action="store_true",
+                   help="store float16 instead of float32 (half the size; every level "
+                        "rounded to float16)")
+    p.add_argument("--tile", type=_positive_int, default=64, metavar="N",
+                   help="tile size in texels (default: 64)")
+    p.add_argument("--compression", default="zip", metavar="C",
+                   help="OpenEXR compression: none, zip, zips, piz, ... (default: zip)")
 
     p = sub.add_parser("selftest", help="randomized stability check of the filters",
                        description="Run the compact stability suite (mi_ellipse.selftest): "
@@ -252,7 +287,7 @@ def _cmd_compare(args) -> int:
     builtin = DEFAULT_BUILTIN if args.builtin is None else args.builtin
     run_compare(args.scene, args.out, filters, spp=args.spp, params=params, builtin=builtin,
                 ref_spec=_ref_spec(args, ReferenceSpec()), cache_dir=args.cache,
-                crop=args.crop, progress=args.progress)
+                crop=args.crop, progress=args.progress, peers=args.peers)
     print(f"Wrote {args.out}/compare.png (side by side), {args.out}/crops.png (hardest region), "
           f"{args.out}/errors.png (error maps); numbers in {args.out}/compare.md and "
           f"compare.json")
@@ -277,6 +312,9 @@ def _cmd_bench(args, argv) -> int:
             methods = [parse_method(m.strip()) for m in args.methods.split(",") if m.strip()]
         except ValueError as e:
             raise CLIError(f"--methods: {e}")
+        from .oiio_peer import METHOD, MISSING, available
+        if any(m.name == METHOD for m in methods) and not available():
+            raise CLIError(f"--methods: {MISSING}")
     plan = plan.limit(max_spp=args.max_spp, ref_spp=args.ref_spp)
     _setup_variant(args.variant)
     command = "mi-ellipse " + " ".join(shlex.quote(a) for a in argv)
@@ -290,6 +328,36 @@ def _cmd_textures(args) -> int:
     from .textures import write_textures
     for path in write_textures(args.out, force=args.force):
         print(path)
+    return 0
+
+
+def _cmd_maketx(args) -> int:
+    import mitsuba as mi
+    from .mipmap_exr import write_mipmap
+    from .pyramid import build_levels, load_texels
+    if args.output.suffix.lower() != ".exr":
+        raise CLIError(f"output '{args.output}' must end in .exr")
+    if not args.input.is_file():
+        raise CLIError(f"input image not found: '{args.input}'")
+    if mi.variant() is None:
+        mi.set_variant("scalar_rgb")  # loading needs a variant, any one
+    t0 = time.perf_counter()
+    props = mi.Properties("bitmap")
+    props["filename"] = str(args.input.resolve())
+    props["raw"] = bool(args.raw)
+    try:
+        texels, _ = load_texels(props, "maketx")
+        levels = build_levels(texels)
+        write_mipmap(args.output, levels, tile_size=args.tile, half=args.half,
+                     compression=args.compression,
+                     metadata={"mi_ellipse:pyramid": "fractional box filter, levels halved "
+                               "rounding up (mi_ellipse.pyramid.build_levels)"})
+    except ValueError as e:
+        raise CLIError(str(e))
+    h, w, c = texels.shape
+    print(f"{args.output}: {w}x{h} {'RGB' if c == 3 else 'Y'}, {len(levels)} levels, "
+          f"{'float16' if args.half else 'float32'}, "
+          f"{args.output.stat().st_size / 1e6:.1f} MB in {time.perf_counter() - t0:.2f} s")
     return 0
 
 
@@ -311,6 +379,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             rest = ["--lookups", str(args.lookups), "--seed", str(args.seed),
                     "--variant", args.variant] + (["--json"] if args.json else [])
             return selftest.main(rest)
+        if args.command == "maketx":
+            return _cmd_maketx(args)
         return _cmd_textures(args)
     except (CLIError, SceneError) as e:
         sub = parser._subparsers._group_actions[0].choices[args.command]

@@ -9,7 +9,9 @@ Writes into the output folder
 * ``errors.png`` — heat maps of |error| (linear, mean of RGB) and of FLIP
   against the box reference;
 * ``compare.md`` / ``compare.json`` — RMSE, FLIP, time per method against both
-  references (records as in ``bench.json``);
+  references (records as in ``bench.json``); a peer (``--peers oiio:default``,
+  OpenImageIO's TextureSystem, :mod:`mi_ellipse.oiio_peer`) is shown beside
+  them, its time being that of Python-called lookups (not comparable);
 * ``<method>.png`` / ``reference_box.exr`` — the images themselves.
 """
 from __future__ import annotations
@@ -20,8 +22,8 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .bench import (Method, _gaussian_of, _settings_of, measure, release_scenes, scene_for,
-                    unload)
+from .bench import (PEER_METHOD, PEER_TIMING, Method, _gaussian_of, _settings_of, measure,
+                    measure_peer, peer_fields, release_scenes, scene_for, unload)
 from .metrics import flip_map
 from .reference import BOX, ReferenceSpec, get_reference
 from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
@@ -51,10 +53,11 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
                 builtin: Sequence[Tuple[str, int]] = DEFAULT_BUILTIN,
                 ref_spec: ReferenceSpec = ReferenceSpec(), cache_dir: Optional[Path] = None,
                 crop: Optional[Tuple[int, int, int, int]] = None, progress: bool = True,
-                log=print) -> List[dict]:
+                log=print, peers: Sequence[str] = ()) -> List[dict]:
     """Render ``filters`` (ellipse_bitmap filter types, or bitmap ones for a scene
-    without ellipse_bitmap) at ``spp`` and the ``builtin`` baselines; write the
-    figures and tables; return the records."""
+    without ellipse_bitmap) at ``spp``, the ``builtin`` baselines and the
+    ``peers`` (``oiio:default``); write the figures and tables; return the
+    records."""
     from tqdm import tqdm
     from .figures import crops, error_maps, side_by_side
     from .images import write_exr, write_png
@@ -67,6 +70,13 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
     runs = [(Method(f"{plugin}:{ft}"), spp) for ft in filters]
     runs += [(Method(f"bitmap:{ft}"), s) for ft, s in builtin
              if (Method(f"bitmap:{ft}"), s) not in runs]  # plane_builtin.xml: no repeats
+    runs += [(Method(name), 1) for name in peers]
+    if peers:
+        from .oiio_peer import MISSING, applies, available
+        if not available():
+            raise SceneError(MISSING)
+        if applies(sf):
+            raise SceneError(applies(sf))
     if sf.uses_ellipse:
         missing = plugins_available(sf)
         if missing:
@@ -79,20 +89,25 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
     bar = tqdm(total=len(runs), desc="compare", unit="render", disable=not progress,
                dynamic_ncols=True)
     for method, n in runs:
-        target, tp = scene_for(sf, method, p)
         settings = _settings_of(sf, p, method)
         gname = _gaussian_of(sf, p, settings)
         refs = {BOX: box, gname: ref.image(gname)}
         bar.set_postfix_str(f"{method.name} {n} spp")
-        mi_scene = load_scene(target, tp)
-        scores, sec, spread, img = measure(mi_scene, n, refs)
-        unload(mi_scene)
-        del mi_scene
+        if method.peer:
+            scores, res = measure_peer(sf, p, refs, cache_dir)
+            img, extra = res.image, peer_fields(res)
+            sec = extra["seconds"]
+        else:
+            target, tp = scene_for(sf, method, p)
+            mi_scene = load_scene(target, tp)
+            scores, sec, spread, img = measure(mi_scene, n, refs)
+            unload(mi_scene)
+            del mi_scene
+            extra = {"seconds": sec, "seconds_spread": list(spread)}
         release_scenes()
         for ref_name, (e, f) in scores.items():
             records.append({"scene": sf.name, "method": method.name, "settings": settings,
-                            "spp": n, "seconds": sec, "rmse": e, "flip": f,
-                            "reference": ref_name, "seconds_spread": list(spread)})
+                            "spp": n, "rmse": e, "flip": f, "reference": ref_name, **extra})
         images.append((method, n, img, scores[BOX], sec))
         write_png(out_dir / f"{method.name.replace(':', '_')}_{n}spp.png", img)
         bar.update(1)
@@ -101,7 +116,7 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
     write_exr(out_dir / "reference_box.exr", {"RGB": box})
     write_png(out_dir / "reference_box.png", box)
     labels = [f"{m.name} · {n} spp\nRMSE {e:.4f} · FLIP {f:.3f} · {sec * 1e3:.1f} ms"
-              for m, n, _, (e, f), sec in images]
+              + (" (Python lookups)" if m.peer else "") for m, n, _, (e, f), sec in images]
     ref_label = f"reference (box, {ref.spp} spp)"
     panels = [(ref_label, box)] + [(lab, img) for lab, (_, _, img, _, _) in zip(labels, images)]
     title = f"{sf.name}: " + ", ".join(f"{k}={v}" for k, v in p.items()) if p else sf.name
@@ -149,4 +164,8 @@ def _markdown(sf, params, records, ref, rect, auto) -> str:
                      f"{g['rmse']:.5f} | {g['flip']:.4f} | {g['reference']} |")
     lines += ["", "Times: median of 3 renders after a warm-up. Figures: compare.png, crops.png, "
                   "errors.png."]
+    if any(r["method"] == PEER_METHOD for r in records):
+        lines += ["", f"`{PEER_METHOD}`: OpenImageIO's TextureSystem, one lookup per pixel "
+                      "centre (default options), uv and partials from Mitsuba's `aov` "
+                      f"integrator, directly visible texture only. Its time: {PEER_TIMING}."]
     return "\n".join(lines) + "\n"

@@ -9,22 +9,23 @@
   u is linear in the facet's chord, the projection's in the angle).
 
   Parameters (-D key=value):
-    projection        uv|cylinder  (cylinder)
+    projection        uv|cylinder  (uv; `cylinder` needs a reference that uses
+                      the projection too: python -m mi_ellipse.bench_projection)
     filter_type       nearest|bilinear|trilinear|anisotropic|ewa  (ewa)
     spp, res, res_y, radius, max_eccentricity, max_minor_texels: see plane.xml
 
   Run:  mi-ellipse compare scenes/cylinder.xml -o out/cylinder
-        mi-ellipse render scenes/cylinder.xml -D projection=uv -o out/cyl_uv.png
+        mi-ellipse render scenes/cylinder.xml -D projection=cylinder -o out/cyl.png
   Mesh: meshes/cylinder24.obj (python -m mi_ellipse.meshes writes it).
   Texture: ../cache/textures/checker.png, written by mi-ellipse (or `mi-ellipse textures`).
 -->
 <scene version="3.0.0">
-    <default name="projection" value="cylinder"/>
+    <default name="projection" value="uv"/>
     <default name="filter_type" value="ewa"/>
     <default name="spp" value="1"/>
     <default name="res" value="256"/>
     <default name="res_y" value="192"/>
-    <default name="radius" value="0.5"/>
+    <default name="radius" value="0.8"/>
     <default name="max_eccentricity" value="8"/>
     <default name="max_minor_texels" value="1"/>
 
