@@ -62,6 +62,8 @@ class Lookups:
         self.wrap_mode = wrap_mode
         self.decode = decode          # texel -> value to average
         self.zero = zero              # () -> zero of the decoded type
+        self.count_texels = False     # count EWA's texel visits (footprint_info)
+        self.always_hits = False      # every ellipse holds a texel centre (see ewa)
         self.channels = pyramid.channels
         self.level_count = pyramid.level_count
         self.w0, self.h0 = pyramid.sizes[0]
@@ -333,7 +335,8 @@ class Lookups:
                 texel = self.gather_index(row + mi.UInt32(xw), active & (w > 0))
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
-                count = count + dr.select(inside, 1, 0)
+                if self.count_texels:  # only for footprint_info (AOVs, tests)
+                    count = count + dr.select(inside, 1, 0)
             # Advance along the row, or to the next row's span.
             x = x + float(_UNROLL)
             next_row = x > x_end
@@ -378,14 +381,18 @@ class Lookups:
         run1 = run & (t > 0)
         ref1, acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
 
-        # An ellipse that catches no texel centre (possible only with
-        # reconstruction = 0 and a tiny minor radius) falls back to bilinear.
-        empty0 = run & (wsum0 <= 0)
-        empty1 = run1 & (wsum1 <= 0)
-        v0 = dr.select(empty0, self.bilinear(uv, empty0, l0u),
-                       ref0 + acc0 / dr.select(wsum0 > 0, wsum0, 1.0))
-        v1 = dr.select(empty1, self.bilinear(uv, empty1, l1u),
-                       ref1 + acc1 / dr.select(wsum1 > 0, wsum1, 1.0))
+        v0 = ref0 + acc0 / dr.select(wsum0 > 0, wsum0, 1.0)
+        v1 = ref1 + acc1 / dr.select(wsum1 > 0, wsum1, 1.0)
+        if not self.always_hits:
+            # An ellipse that catches no texel centre (possible only with
+            # reconstruction <= 1/2 and a tiny minor radius) falls back to
+            # bilinear. With more, the ellipse holds a disc of radius > 0.71
+            # texel, which always holds a texel centre: no fallback traced
+            # (were one missed, the value would be the centre's texel).
+            empty0 = run & (wsum0 <= 0)
+            empty1 = run1 & (wsum1 <= 0)
+            v0 = dr.select(empty0, self.bilinear(uv, empty0, l0u), v0)
+            v1 = dr.select(empty1, self.bilinear(uv, empty1, l1u), v1)
         value = blend(v0, v1, dr.select(run1, t, 0.0))
 
         value = dr.select(magnify, self.bilinear(uv, magnify), value)

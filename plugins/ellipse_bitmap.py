@@ -297,6 +297,8 @@ def _define_class():
                 self._to_srgb_coefficients(self.pyramid)
             self._mean = self._compute_mean(texels)
             self.lookups = Lookups(self.pyramid, self.wrap_mode, None, None)
+            # reconstruction > 1/2 texel^2: no EWA ellipse can miss every texel centre.
+            self.lookups.always_hits = self.settings["reconstruction"] > 0.5
             # Tunables as opaque JIT values: changing them does not recompile.
             s = self.settings
             if dr.is_jit_v(mi.Float):
@@ -325,12 +327,12 @@ def _define_class():
             self._build(levels[0], levels)
 
         # ---------------------------------------------------------- lookups
-        def _lookup(self, si, active, decode, zero):
+        def _lookup(self, si, active, decode, zero, count_texels=False):
             """Filtered value of ``decode(texel)`` at ``si``.
 
             Returns (value, ellipse or None, level, texels touched)."""
             lk = copy.copy(self.lookups)
-            lk.decode, lk.zero = decode, zero
+            lk.decode, lk.zero, lk.count_texels = decode, zero, count_texels
             uv0, duv_dx, duv_dy = self.parametrisation(si)
             uv = self._to_uv @ uv0
             # NaN/inf uv: the texture's mean (documented), never NaN.
@@ -475,7 +477,8 @@ def _define_class():
         def footprint_info(self, si, active=True):
             """(major radius, minor radius, level, texels touched) of the
             lookup at ``si``, radii in level-0 texels before clamping."""
-            value, e, level, count = self._lookup(si, active, *self._decode_rgb())
+            value, e, level, count = self._lookup(si, active, *self._decode_rgb(),
+                                                  count_texels=True)
             if e is None:
                 return mi.Float(0.0), mi.Float(0.0), mi.Float(0.0), mi.Float(count)
             return e.major, e.minor, mi.Float(level), mi.Float(count)
