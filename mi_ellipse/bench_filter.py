@@ -122,7 +122,8 @@ def pyramid_error_table(samples: int = 40, seed: int = 1):
 
     data = _checker()
     size = data.shape[0]
-    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data)})
+    # radius 0.5: the Jacobians below are built for it (M = 0.5 size J).
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "radius": 0.5})
     rng = np.random.default_rng(seed)
     rows = []
     for minor in (1.0, 2.0, 4.0, 8.0, 16.0):
