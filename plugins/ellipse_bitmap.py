@@ -15,6 +15,7 @@ from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
 from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels, pack_levels_jit
+from mi_ellipse.registry import per_variant
 
 FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
 #: Filters that need ``si.duv_dx`` / ``si.duv_dy`` (integrators check this).
@@ -539,17 +540,7 @@ def _define_class():
     return EllipseBitmap
 
 
-_classes = {}
-
-
-def register():
-    """Register ``ellipse_bitmap`` for the active variant (idempotent)."""
-    variant = mi.variant()
-    if variant not in _classes:
-        _classes[variant] = _define_class()
-    cls = _classes[variant]
-    mi.register_texture("ellipse_bitmap", lambda props: cls(props))
-    return cls
+register, _classes = per_variant(_define_class, "register_texture", "ellipse_bitmap")
 
 
 if mi.variant() is not None:

@@ -9,6 +9,8 @@ import math
 import drjit as dr
 import mitsuba as mi
 
+from mi_ellipse.registry import per_variant
+
 #: Names of the optional footprint AOVs, in the order they are written.
 AOV_NAMES = ("footprint_major", "footprint_minor", "footprint_level", "footprint_texels")
 DIFFERENTIAL_MODES = ("auto", "on", "off")
@@ -768,17 +770,7 @@ def _camera_partials(si, cam_o, cam_dd, cam_do, axis):
     return out
 
 
-_classes = {}
-
-
-def register():
-    """Register ``ellipse_path`` for the active variant (idempotent)."""
-    variant = mi.variant()
-    if variant not in _classes:
-        _classes[variant] = _define_class()
-    cls = _classes[variant]
-    mi.register_integrator("ellipse_path", lambda props: cls(props))
-    return cls
+register, _classes = per_variant(_define_class, "register_integrator", "ellipse_path")
 
 
 if mi.variant() is not None:

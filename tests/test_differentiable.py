@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mi_ellipse.pyramid import Pyramid, pack_levels_jit
-from test_ewa import brute_force, random_footprints
+from test_ewa import brute_force, brute_force_weights, random_footprints
 
 FOOTPRINT_FILTERS = ["ewa", "trilinear", "anisotropic"]
 WRAPS = ["repeat", "mirror", "clamp"]
@@ -70,34 +70,6 @@ def _footprints(rng, n, shape, scale=(0.08, 0.5)):
     return uv, jac
 
 
-def _kernel_weights(shape, uv, jac, wrap, reconstruction=1.0, radius=0.5, alpha=2.0):
-    """The normalised brute-force EWA weights w_i / sum w, accumulated on the
-    (wrapped) level-0 texels: what d lookup / d texel must be."""
-    h, w = shape
-    M = radius * np.array([[jac[0] * w, jac[2] * w], [jac[1] * h, jac[3] * h]])
-    S_inv = np.linalg.inv(M @ M.T + reconstruction * np.eye(2))
-    centre = np.array([uv[0] * w - 0.5, uv[1] * h - 0.5])
-    ext = np.sqrt(np.diag(np.linalg.inv(S_inv))) + 2
-    xs = np.arange(int(centre[0] - ext[0]) - 1, int(centre[0] + ext[0]) + 3)
-    ys = np.arange(int(centre[1] - ext[1]) - 1, int(centre[1] + ext[1]) + 3)
-    X, Y = np.meshgrid(xs, ys)
-    d = np.stack([X - centre[0], Y - centre[1]], -1)
-    q = np.einsum("...i,ij,...j->...", d, S_inv, d)
-    wgt = np.where(q < 1, np.exp(-alpha * q) - np.exp(-alpha), 0.0)
-
-    def wrap_index(i, n):
-        if wrap == "repeat":
-            return np.mod(i, n)
-        if wrap == "clamp":
-            return np.clip(i, 0, n - 1)
-        i = np.mod(i, 2 * n)
-        return np.where(i < n, i, 2 * n - 1 - i)
-
-    out = np.zeros(shape)
-    np.add.at(out, (wrap_index(Y, h), wrap_index(X, w)), wgt / wgt.sum())
-    return out
-
-
 @pytest.mark.parametrize("shape", [(8, 8), (7, 5), (1, 9), (13, 3), (1, 1), (37, 53)])
 @pytest.mark.parametrize("channels", [1, 3])
 def test01_jit_pyramid_is_the_numpy_pyramid(variant_llvm_ad_rgb, shape, channels):
@@ -129,7 +101,7 @@ def test02_ewa_gradient_is_the_kernel_weights(variant_llvm_ad_rgb, wrap_mode):
             coef = np.zeros((1, 3))
             coef[0, channel] = 1.0
             grad = _reverse_gradient(tex, params, _si([u], [j]), coef)
-            expected = _kernel_weights((H, W), u, j, wrap_mode)
+            expected = brute_force_weights((H, W), u, j, wrap_mode)
             assert np.all(grad[..., [c for c in range(3) if c != channel]] == 0)
             worst = max(worst, np.max(np.abs(grad[..., channel] - expected)))
         # The weights are those of the oracle's value.

@@ -10,19 +10,21 @@ from lookup_utils import evaluate, footprint_info
 H, W = 37, 53  # odd, non-power-of-two
 
 
-def brute_force(data, uv, jac, wrap, alpha=2.0, reconstruction=1.0, radius=0.5):
-    """EWA at level 0 written plainly: every texel of a generous box, the
-    truncated Gaussian of q = d^T S^-1 d with S = M M^T + rec I, where M maps
-    the pixel circle (radius) to texels; texel (i, j) centred at uv
-    ((i + 1/2) / W, (j + 1/2) / H)."""
-    h, w, c = data.shape
+def brute_force_weights(shape, uv, jac, wrap, alpha=2.0, reconstruction=1.0, radius=0.5):
+    """EWA at level 0 written plainly: the normalised weights w_i / sum w on
+    the (wrapped) texels of a (h, w) texture. Every texel of a generous box
+    gets the truncated Gaussian of q = d^T S^-1 d with S = M M^T + rec I,
+    where M maps the pixel circle (radius) to texels; texel (i, j) is centred
+    at uv ((i + 1/2) / W, (j + 1/2) / H). This is also what d lookup / d texel
+    must be (the filter is linear in the texels)."""
+    h, w = shape
     M = radius * np.array([[jac[0] * w, jac[2] * w], [jac[1] * h, jac[3] * h]])
     S = M @ M.T + reconstruction * np.eye(2)
     S_inv = np.linalg.inv(S)
     centre = np.array([uv[0] * w - 0.5, uv[1] * h - 0.5])
     ext = np.sqrt(np.diag(S)) + 2
-    xs = np.arange(int(centre[0] - ext[0]), int(centre[0] + ext[0]) + 2)
-    ys = np.arange(int(centre[1] - ext[1]), int(centre[1] + ext[1]) + 2)
+    xs = np.arange(int(centre[0] - ext[0]) - 1, int(centre[0] + ext[0]) + 3)
+    ys = np.arange(int(centre[1] - ext[1]) - 1, int(centre[1] + ext[1]) + 3)
     X, Y = np.meshgrid(xs, ys)
     d = np.stack([X - centre[0], Y - centre[1]], -1)
     q = np.einsum("...i,ij,...j->...", d, S_inv, d)
@@ -36,8 +38,15 @@ def brute_force(data, uv, jac, wrap, alpha=2.0, reconstruction=1.0, radius=0.5):
         i = np.mod(i, 2 * n)
         return np.where(i < n, i, 2 * n - 1 - i)
 
-    texels = data[wrap_index(Y, h), wrap_index(X, w)]
-    return (wgt[..., None] * texels).sum((0, 1)) / wgt.sum()
+    out = np.zeros(shape)
+    np.add.at(out, (wrap_index(Y, h), wrap_index(X, w)), wgt / wgt.sum())
+    return out
+
+
+def brute_force(data, uv, jac, wrap, alpha=2.0, reconstruction=1.0, radius=0.5):
+    """The brute-force EWA lookup: the weights above applied to ``data``."""
+    weights = brute_force_weights(data.shape[:2], uv, jac, wrap, alpha, reconstruction, radius)
+    return np.einsum("hw,hwc->c", weights, data.astype(np.float64))
 
 
 def random_footprints(rng, n, min_minor=1.0, max_major=30.0, radius=0.5):
