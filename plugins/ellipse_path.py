@@ -216,9 +216,12 @@ def _define_class():
            - |bool|
            - Jitter the sample positions inside the pixel. When differentials
              are traced and this is not given: pixel centres at 1 spp (the
-             texture filter already integrates the pixel), jittered at higher
-             sample counts (geometric edges need it). Without differentials
-             positions are always jittered, as in ``path``. (Default: unset)
+             texture filter already integrates the pixel); for square sample
+             counts n^2 the centres of an n x n grid of strata, each with a
+             footprint spp^-1/2 of the pixel's (unless ``spp_exponent`` is
+             given), which tile the pixel; other counts jittered. Without
+             differentials positions are always jittered, as in ``path``.
+             (Default: unset)
          * - spp_exponent
            - |float|
            - The footprint given to textures is the per-pixel one times
@@ -291,10 +294,18 @@ def _define_class():
         0.066 and jittered samples 0.137, so centres are the 1-spp default;
         with jitter, exponent 0 / 0.25 / 0.5 give 0.071 / 0.079 / 0.087 at
         4 spp and 0.038 / 0.044 / 0.049 at 16 spp (centres stay at 0.066), so
-        above 1 spp the default is jitter with full-pixel footprints
-        (exponent 0): the blur of the filter and that of the box-distributed
-        samples add, and the sum is closer to the pixel box than a smaller
-        filter with aliasing left in. Geometric edges need the jitter anyway.
+        jitter with full-pixel footprints (exponent 0) is the better of the
+        random choices: the blur of the filter and that of the
+        box-distributed samples add. Better still are deterministic strata
+        (measured with radius 0.8, RMSE at 1 / 4 / 16 spp): plane 0.026 /
+        0.0156 / 0.0070, tunnel 0.023 / 0.0074 / 0.0040, mirror 0.029 / 0.014
+        / 0.0064, zoneplate 0.017 / 0.0074 / 0.0045, against jitter with
+        exponent 0 at 4 / 16 spp on the plane 0.075 / 0.055 and Mitsuba's
+        stratified sampler with its jitter 0.057 / 0.048: each sample's
+        footprint covers its stratum, so together they cover the pixel box
+        without the jitter's extra blur or noise. Hence: strata for square
+        sample counts, jitter for the others; a regular grid antialiases
+        geometric edges as supersampling does.
         ``offset`` 0 / 0.3 / 1 gave 0.064 / 0.066 / 0.069 at 1 spp.
 
         Without footprint-needing textures (``differentials = auto``) the
@@ -342,6 +353,7 @@ def _define_class():
             self.differentials = _choice(props, "differentials", "auto", DIFFERENTIAL_MODES)
             self.offset = _number(props, "offset", DEFAULT_OFFSET, 0.0, 16.0)
             self.jitter = bool(props["jitter"]) if "jitter" in props else None
+            self.spp_exponent_default = "spp_exponent" not in props
             self.spp_exponent = _number(props, "spp_exponent", DEFAULT_SPP_EXPONENT, 0.0, 1.0)
             self.rough = _choice(props, "rough", "glossy", ROUGH_MODES)
             self.footprint_aovs = bool(props.get("footprint_aovs", False))
@@ -409,11 +421,25 @@ def _define_class():
             film.prepare(self.aov_names())
             return film, sampler, spp, film_size
 
-        def _camera_ray(self, sensor, sampler, pixel, jitter):
+        def _camera_ray(self, sensor, sampler, pixel, jitter, sample=None, spp=1):
             """Camera ray (per-pixel differentials) through ``pixel`` + offset
-            in the pixel (jittered or the centre); returns (ray, weight, pos)."""
+            in the pixel: jittered (``jitter`` True), the centre (False), or
+            the ``sample``-th of ``spp`` stratified positions ("strata").
+            Returns (ray, weight, pos)."""
             film = sensor.film()
-            pos = pixel + (sampler.next_2d() if jitter else mi.Vector2f(0.5))
+            if jitter == "strata":
+                # The centres of an n x n grid of strata (spp = n^2): each
+                # sample's footprint, spp^-1/2 of the pixel's, tiles the pixel.
+                n = math.isqrt(spp)
+                row = mi.UInt32(sample) // n
+                offset_in_pixel = mi.Vector2f(mi.Float(mi.UInt32(sample) - row * n) + 0.5,
+                                              mi.Float(row) + 0.5) / n
+                sampler.next_2d()  # keep the sampler's dimensions as with jitter
+            elif jitter:
+                offset_in_pixel = sampler.next_2d()
+            else:
+                offset_in_pixel = mi.Vector2f(0.5)
+            pos = pixel + offset_in_pixel
             scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
             offset = -mi.ScalarVector2f(film.crop_offset()) * scale
             time = sensor.shutter_open()
@@ -427,7 +453,11 @@ def _define_class():
 
         def _render_differentials(self, scene, sensor, seed, spp, develop, evaluate):
             film, sampler, spp, film_size = self._prepare(sensor, seed, spp)
-            jitter = self.jitter if self.jitter is not None else spp > 1
+            # Default above 1 spp: stratified positions with footprints shrunk
+            # by spp^-1/2 (see the docstring's measurements).
+            square = spp > 1 and math.isqrt(spp) ** 2 == spp
+            jitter = self.jitter if self.jitter is not None else (
+                "strata" if square else spp > 1)
             rfilter = film.rfilter()
             border = rfilter.border_size() if film.sample_border() else 0
             self._set_camera(sensor)
@@ -438,14 +468,16 @@ def _define_class():
                     raise RuntimeError(f"render(): {count} samples exceed 2^32; render "
                                        "with fewer samples per pixel or in passes.")
                 sampler.seed(seed, count)
-                idx = dr.arange(mi.UInt32, count) // dr.opaque(mi.UInt32, spp)
+                sample_idx = dr.arange(mi.UInt32, count)
+                idx = sample_idx // dr.opaque(mi.UInt32, spp)
+                sample_idx = sample_idx - idx * dr.opaque(mi.UInt32, spp)
                 pixel = mi.Vector2i()
                 pixel.y = mi.Int32(idx // film_size[0])
                 pixel.x = mi.Int32(idx) - pixel.y * film_size[0]
                 pixel += mi.Vector2i(film.crop_offset()) - border
                 block.set_coalesce(block.coalesce() and spp >= 4)
                 self._render_wavefront(scene, sensor, sampler, block, film,
-                                       mi.Vector2f(pixel), jitter, rfilter)
+                                       mi.Vector2f(pixel), jitter, rfilter, sample_idx, spp)
             else:
                 # Scalar variants: one sample at a time (small tests only).
                 ox, oy = film.crop_offset()
@@ -453,9 +485,9 @@ def _define_class():
                     for i in range(film_size[0]):
                         sampler.seed(mi.sample_tea_32(int(seed), j * film_size[0] + i)[0])
                         pixel = mi.Vector2f(i + ox - border, j + oy - border)
-                        for _ in range(spp):
+                        for k in range(spp):
                             self._render_wavefront(scene, sensor, sampler, block, film,
-                                                   pixel, jitter, rfilter)
+                                                   pixel, jitter, rfilter, k, spp)
                             sampler.advance()
             film.put_block(block)
             if not develop:
@@ -466,8 +498,9 @@ def _define_class():
             return image
 
         def _render_wavefront(self, scene, sensor, sampler, block, film, pixel, jitter,
-                              rfilter):
-            ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter)
+                              rfilter, sample=None, spp=1):
+            ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter, sample, spp)
+            self._strata = jitter == "strata"  # read by _sample_loop (footprint scale)
             L, valid, aovs = self._sample(scene, sampler, ray, mi.Bool(True),
                                           differentials=True, diff_scale=1.0)
             # With a box filter, splat at the pixel (as Mitsuba's AD loop does).
@@ -569,7 +602,10 @@ def _define_class():
             rough_camera = diff and self.rough != "none"
             aovs_on = diff and aov_count > 0
             ray_flags = mi.RayFlags.All | mi.RayFlags.dNSdUV if diff else mi.RayFlags.All
-            fp_scale = float(sampler.sample_count()) ** -self.spp_exponent if diff else 1.0
+            exponent = self.spp_exponent
+            if self.spp_exponent_default and getattr(self, "_strata", False):
+                exponent = 0.5  # each stratum's footprint: 1/sqrt(spp) of the pixel
+            fp_scale = float(sampler.sample_count()) ** -exponent if diff else 1.0
             fp = self._camera_differentials(ray_, diff_scale) if diff else None
             if dr.hint(rough_camera, mode="scalar"):
                 cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x) * dr.rcp(fp.scale), dr.norm(fp.dO_x))

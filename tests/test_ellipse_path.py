@@ -263,6 +263,20 @@ def test06_default_jitter(llvm):
     assert not np.allclose(forced[seen], centred[seen], rtol=1e-3, atol=0)
 
 
+def test06b_square_spp_uses_strata(llvm):
+    """With differentials and a square sample count the default samples the
+    centres of an n x n grid of strata (deterministic: the seed changes
+    nothing on this emissive scene), other counts are jittered."""
+    res = (16, 12)
+    scene4 = _tilted_scene("y", {}, res, spp=4)
+    a, b = _render(scene4, spp=4, seed=5), _render(scene4, spp=4, seed=9)
+    seen = a[..., 2] > 0
+    assert np.allclose(a[seen], b[seen], rtol=1e-6, atol=0)
+    scene2 = _tilted_scene("y", {}, res, spp=2)
+    c, d = _render(scene2, spp=2, seed=5), _render(scene2, spp=2, seed=9)
+    assert not np.allclose(c[seen], d[seen], rtol=1e-3, atol=0)
+
+
 def test07_near_clip_origin(llvm):
     """Mitsuba starts camera rays on the near-clip plane but keeps o_x = o, so
     compute_uv_partials is off by about near_clip / distance; the integrator
