@@ -145,17 +145,15 @@ FULL = Plan(
 )
 
 
-#: Filter types that follow the GPU convention of a footprint one pixel wide
-#: (radius 0.5, their best setting on every scene): unless a run sets
-#: ``radius`` itself (a sweep or -D), they get this instead of the scene's
-#: default, which is EWA's (0.8).
-GPU_FILTERS = ("trilinear", "anisotropic")
-GPU_RADIUS = 0.5
-
-
 def _method_overrides(scene: SceneFile, params: Mapping[str, str], method: Method
                       ) -> Dict[str, str]:
-    """The parameters ``method`` sets on top of the scene's and the user's."""
+    """The parameters ``method`` sets on top of the scene's and the user's.
+
+    Filter types that follow the GPU convention of a footprint one pixel wide
+    (ellipse_bitmap's ``GPU_FILTERS``, radius 0.5, their best setting on every
+    scene) get their own default radius instead of the scene's, which is
+    EWA's (0.8), unless a run sets ``radius`` itself (a sweep or -D)."""
+    from .plugins.ellipse_bitmap import GPU_FILTERS, GPU_RADIUS
     over = {k: str(v) for k, v in method.settings}
     if (not method.builtin and method.filter_type in GPU_FILTERS and "radius" not in over
             and "radius" in scene.defaults

@@ -24,8 +24,40 @@ import time
 import numpy as np
 
 
-def _plane_footprints(lanes: int):
+def primary_hits(scene):
+    """Surface interactions of rays through the pixel centres of the scene's
+    first sensor, with ``duv_dx``/``duv_dy`` from their one-pixel ray
+    differentials (``compute_uv_partials``)."""
     import drjit as dr
+    import mitsuba as mi
+
+    sensor = scene.sensors()[0]
+    w, h = sensor.film().crop_size()
+    idx = dr.arange(mi.UInt32, w * h)
+    pos = mi.Point2f((mi.Float(idx % w) + 0.5) / w, (mi.Float(idx // w) + 0.5) / h)
+    ray, _ = sensor.sample_ray_differential(0.0, 0.5, pos, mi.Point2f(0.5))
+    si = scene.ray_intersect(ray)
+    si.compute_uv_partials(ray)
+    return si
+
+
+def median_eval_time(fn, runs: int):
+    """(median, min, max) seconds of evaluating ``fn()`` over ``runs`` runs,
+    after one untimed run that compiles the kernel."""
+    import drjit as dr
+
+    times = []
+    for i in range(runs + 1):
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        dr.eval(fn())
+        dr.sync_thread()
+        if i:
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times), min(times), max(times)
+
+
+def _plane_footprints(lanes: int):
     import mitsuba as mi
 
     side = int(np.sqrt(lanes))
@@ -37,12 +69,7 @@ def _plane_footprints(lanes: int):
                    "film": {"type": "hdrfilm", "width": side, "height": side}},
         "plane": {"type": "rectangle",
                   "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(200)}})
-    sensor = scene.sensors()[0]
-    idx = dr.arange(mi.UInt32, side * side)
-    pos = mi.Vector2f(mi.Float(idx % side) + 0.5, mi.Float(idx // side) + 0.5) / side
-    ray, _ = sensor.sample_ray_differential(0.0, 0.5, pos, mi.Point2f(0.5))
-    si = scene.ray_intersect(ray)
-    si.compute_uv_partials(ray)
+    si = primary_hits(scene)
     hit = np.array(si.is_valid())
     uv = np.stack([np.array(si.uv.x), np.array(si.uv.y)], 1)[hit] * 400  # 400 tiles
     jac = np.stack([np.array(v) for v in (si.duv_dx.x, si.duv_dx.y,
@@ -74,21 +101,13 @@ def throughput(lanes: int, runs: int):
     rows = []
     for name, d in methods:
         tex = mi.load_dict(dict(d, data=mi.TensorXf(data)))
-        times = []
-        for i in range(runs + 1):
-            dr.sync_thread()
-            t0 = time.perf_counter()
-            out = tex.eval(si)
-            dr.eval(out)
-            dr.sync_thread()
-            if i:  # the first run compiles the kernel
-                times.append(time.perf_counter() - t0)
+        median, fastest, slowest = median_eval_time(lambda: tex.eval(si), runs)
         if name.startswith("ellipse"):
             count = np.array(tex.footprint_info(si)[3])
         else:
             count = np.full(lanes, 4.0)
-        rows.append(dict(method=name, seconds=statistics.median(times),
-                         spread=(min(times), max(times)), mean_texels=float(count.mean()),
+        rows.append(dict(method=name, seconds=median,
+                         spread=(fastest, slowest), mean_texels=float(count.mean()),
                          p99_texels=float(np.percentile(count, 99)),
                          max_texels=float(count.max())))
     base = rows[0]
@@ -164,7 +183,7 @@ def main(argv=None):
     import mi_ellipse
     mi_ellipse.register()
 
-    lines = [f"# Filter cost and pyramid error\n",
+    lines = ["# Filter cost and pyramid error\n",
              f"`python -m mi_ellipse.bench_filter --lanes {args.lanes} --runs {args.runs}`"
              f" (llvm_ad_rgb; median of {args.runs} after a warm-up)\n",
              "| method | ms / 10^6 lookups | spread | × bitmap bilinear | texels mean | p99 | max "

@@ -19,8 +19,6 @@ scene's primary hits; median of 5 after a warm-up).
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from pathlib import Path
 
 import numpy as np
@@ -55,34 +53,17 @@ def _lookup_cost(sf, params, lanes, runs):
     """Seconds per 10^6 EWA lookups at the scene's primary hits."""
     import drjit as dr
     import mitsuba as mi
+    from .bench_filter import median_eval_time, primary_hits
+    from .plugins.ellipse_path import footprint_textures
     from .scenes import load_scene
     scene = load_scene(sf, params)
-    sensor = scene.sensors()[0]
-    w, h = sensor.film().crop_size()
-    idx = dr.arange(mi.UInt32, w * h)
-    pos = mi.Point2f((mi.Float(idx % w) + 0.5) / w, (mi.Float(idx // w) + 0.5) / h)
-    ray, _ = sensor.sample_ray_differential(0.0, 0.5, pos, mi.Point2f(0.5))
-    si = scene.ray_intersect(ray)
-    si.compute_uv_partials(ray)
+    si = primary_hits(scene)
     valid = np.flatnonzero(np.array(si.is_valid()))
     pick = mi.UInt32(np.resize(valid, lanes).astype(np.uint32))
     si = dr.gather(mi.SurfaceInteraction3f, si, pick)
     dr.eval(si)
-    texture = None
-    for shape in scene.shapes():
-        for k, v in mi.traverse(shape.emitter()).properties.items():
-            if getattr(v[2], "needs_footprint", False):
-                texture = v[2]
-    times = []
-    for i in range(runs + 1):
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        out = texture.eval(si)
-        dr.eval(out)
-        dr.sync_thread()
-        if i:
-            times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e6 / lanes
+    texture = footprint_textures(scene)[0][0]
+    return median_eval_time(lambda: texture.eval(si), runs)[0] * 1e6 / lanes
 
 
 def main(argv=None):

@@ -24,6 +24,18 @@ def _plt():
     return plt
 
 
+def _save(fig, path, title, dpi, title_size=9, tight="layout"):
+    """Title, lay out (``tight_layout``, or a tight bounding box when saving),
+    write and close ``fig``; returns the path."""
+    if title:
+        fig.suptitle(title, fontsize=title_size)
+    if tight == "layout":
+        fig.tight_layout()
+    fig.savefig(path, dpi=dpi, **({"bbox_inches": "tight"} if tight == "bbox" else {}))
+    _plt().close(fig)
+    return Path(path)
+
+
 def _grid(n: int, ncols: Optional[int]) -> Tuple[int, int]:
     ncols = ncols or min(n, 4)
     return math.ceil(n / ncols), ncols
@@ -43,12 +55,7 @@ def side_by_side(panels: Sequence[Panel], path: Path, title: str = "",
     for ax, (label, img) in zip(axes.flat, panels):
         ax.imshow(linear_to_srgb(img), interpolation="nearest")
         ax.set_title(label, fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, title, dpi)
 
 
 def crops(panels: Sequence[Panel], rect: Tuple[int, int, int, int], path: Path,
@@ -74,12 +81,7 @@ def crops(panels: Sequence[Panel], rect: Tuple[int, int, int, int], path: Path,
     for ax, (label, img) in zip(list(axes.flat)[1:], panels):
         ax.imshow(linear_to_srgb(img[y:y + ch, x:x + cw]), interpolation="nearest")
         ax.set_title(label, fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, title, dpi)
 
 
 def error_maps(rows_of_maps: Sequence[Tuple[str, Sequence[Panel], float]], path: Path,
@@ -102,11 +104,7 @@ def error_maps(rows_of_maps: Sequence[Tuple[str, Sequence[Panel], float]], path:
             ax.set_title(f"{label}\n{name}", fontsize=7)
         if im is not None:
             fig.colorbar(im, ax=list(axes[r]), shrink=0.8, pad=0.01)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, title, dpi, tight="bbox")
 
 
 def series_label(rec: dict, defaults: Optional[dict] = None) -> str:
@@ -179,12 +177,7 @@ def accuracy_vs_time(records: Sequence[dict], path: Path, defaults: Optional[dic
                     "each run's matching screen-space Gaussian (EWA's kernel)")
             ax.set_title(f"{scene}: error against {what}", fontsize=9)
             ax.legend(fontsize=6, loc="best")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, title, dpi, title_size=10)
 
 
 def _kind(reference: str) -> str:

@@ -44,7 +44,7 @@ _SUM_LOOP = -1
 # mi_ellipse.bench_filter on AVX2: 1 -> 2 -> 3 cut the lookup time by about
 # 35% and 10%; 4 gained nothing more).
 _UNROLL = 3
-_LOG2_E = 1.4426950408889634
+_LOG2_E = 1.0 / math.log(2.0)
 
 
 def blend(a, b, t):
@@ -76,7 +76,7 @@ class Lookups:
             self.buf = flat_jit if flat_jit is not None else mi.Float(pyramid.flat)
         else:
             # Scalar variants: plain indexing (Dr.Jit has no scalar gather).
-            self.buf = pyramid.flat.reshape(-1, self.channels_of(pyramid))
+            self.buf = pyramid.flat.reshape(-1, self.channels)
         # Dr.Jit 1.5 cannot differentiate a 4-wide packet gather inside a
         # symbolic loop in reverse mode ("jit_var_schedule(): not permitted",
         # or "dirty variable" in a bigger kernel): with gradients tracked,
@@ -94,10 +94,6 @@ class Lookups:
             self.nominal_f = mi.Float([2.0 ** -lv for lv in range(self.level_count)])
             self.inv_widths_f = mi.Float([1.0 / w for w in self.widths])
             self.inv_heights_f = mi.Float([1.0 / h for h in self.heights])
-
-    @staticmethod
-    def channels_of(pyramid):
-        return pyramid.channels
 
     # ------------------------------------------------------------------ utils
     def level_table(self, level):
@@ -261,7 +257,8 @@ class Lookups:
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
         centres lie inside the (clamped) ellipse ``e``, visiting per-row spans
-        only. Returns (weighted sum, weight sum, texels visited)."""
+        only. Returns (reference texel, weighted sum of differences to it,
+        weight sum, texels visited)."""
         table = self.level_table(lvl)
         width, height, offset, inv_w, inv_h = table
         sxx, sxy, syy = level_covariance(e, width / self.w0, height / self.h0,

@@ -1,4 +1,4 @@
-"""Per-variant registration of the Python plugins.
+"""Registration and parameter parsing shared by the Python plugins.
 
 A Python plugin class is bound to the Mitsuba variant that was active when
 its ``class`` statement ran, so each plugin module defines its class inside a
@@ -27,3 +27,13 @@ def per_variant(define, register_with: str, name: str):
 
     register.__doc__ = f"Register ``{name}`` for the active variant (idempotent)."
     return register, classes
+
+
+def choice(props, key, default, legal, plugin):
+    """String property ``key`` checked against ``legal``, failing at load with
+    Mitsuba's wording (``Invalid wrap mode "x", must be one of: ...``)."""
+    value = str(props.get(key, default))
+    if value not in legal:
+        options = ", ".join(f'"{v}"' for v in legal[:-1]) + f', or "{legal[-1]}"'
+        raise ValueError(f'{plugin}: invalid {key} "{value}", must be one of: {options}!')
+    return value

@@ -15,7 +15,7 @@ from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
 from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels, pack_levels_jit
-from mi_ellipse.registry import per_variant
+from mi_ellipse.registry import choice, per_variant
 
 FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
 #: Filters that need ``si.duv_dx`` / ``si.duv_dy`` (integrators check this).
@@ -24,20 +24,14 @@ FOOTPRINT_FILTERS = ("trilinear", "anisotropic", "ewa")
 # Defaults of the footprint parameters; see the class docstring for why.
 DEFAULTS = dict(radius=0.8, max_eccentricity=8.0, max_minor_texels=1.0,
                 alpha=2.0, reconstruction=1.0)
-#: trilinear/anisotropic keep the GPU convention: a footprint one pixel wide.
+#: Filters that keep the GPU convention of a footprint one pixel wide, and
+#: their default radius.
+GPU_FILTERS = ("trilinear", "anisotropic")
 GPU_RADIUS = 0.5
 # Legal ranges: (lower bound, lower inclusive?, upper bound).
 RANGES = dict(radius=(0.0, False, 1e4), max_eccentricity=(1.0, True, 1e4),
               max_minor_texels=(0.0, False, 1e4), alpha=(1e-3, True, 1e3),
               reconstruction=(0.0, True, 1e4))
-
-
-def _choice(props, key, default, legal, name):
-    value = str(props.get(key, default))
-    if value not in legal:
-        options = ", ".join(f'"{v}"' for v in legal[:-1]) + f', or "{legal[-1]}"'
-        raise ValueError(f'{name}: invalid {key} "{value}", must be one of: {options}!')
-    return value
 
 
 def _float(props, key, name, prop_key=None, default=None):
@@ -234,15 +228,15 @@ def _define_class():
         def __init__(self, props):
             mi.Texture.__init__(self, props)
             name = "ellipse_bitmap"
-            self.filter_type = _choice(props, "filter_type", "ewa", FILTER_TYPES, name)
-            self.wrap_mode = _choice(props, "wrap_mode", "repeat", WRAP_MODES, name)
+            self.filter_type = choice(props, "filter_type", "ewa", FILTER_TYPES, name)
+            self.wrap_mode = choice(props, "wrap_mode", "repeat", WRAP_MODES, name)
             self.raw = bool(props.get("raw", False))
             self.accel = bool(props.get("accel", True))
             if "max_anisotropy" in props and "max_eccentricity" in props:
                 raise ValueError(f"{name}: give 'max_eccentricity' or its alias "
                                  f"'max_anisotropy', not both")
             alias = {"max_eccentricity": "max_anisotropy"} if "max_anisotropy" in props else {}
-            gpu = self.filter_type in ("trilinear", "anisotropic")
+            gpu = self.filter_type in GPU_FILTERS
             self.settings = {k: _float(props, k, name, alias.get(k),
                                        GPU_RADIUS if (k == "radius" and gpu) else None)
                              for k in DEFAULTS}
@@ -254,7 +248,7 @@ def _define_class():
                                     str(props.get('format', 'auto'))) \
                 if 'filename' in props else None
             self.levels_from_file = levels is not None
-            self.projection = _choice(props, "projection", "uv", PROJECTIONS, name)
+            self.projection = choice(props, "projection", "uv", PROJECTIONS, name)
             if "projection_transform" in props:
                 m = np.array(props["projection_transform"].matrix, dtype=np.float64)
                 if not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:3, :3])) < 1e-30:

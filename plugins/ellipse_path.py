@@ -9,7 +9,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from mi_ellipse.registry import per_variant
+from mi_ellipse.registry import choice, per_variant
 
 #: Names of the optional footprint AOVs, in the order they are written.
 AOV_NAMES = ("footprint_major", "footprint_minor", "footprint_level", "footprint_texels")
@@ -20,14 +20,6 @@ ROUGH_MODES = ("none", "glossy", "camera")
 # measures them).
 DEFAULT_OFFSET = 0.3          # mental ray's projection helper, as issue 4 asks
 DEFAULT_SPP_EXPONENT = 0.0    # full-pixel footprints at every sample count
-
-
-def _choice(props, key, default, legal):
-    value = str(props.get(key, default))
-    if value not in legal:
-        options = ", ".join(f'"{v}"' for v in legal[:-1]) + f', or "{legal[-1]}"'
-        raise ValueError(f'ellipse_path: invalid {key} "{value}", must be one of: {options}!')
-    return value
 
 
 def _number(props, key, default, lo, hi):
@@ -350,12 +342,12 @@ def _define_class():
             if self.rr_depth <= 0:
                 raise ValueError('ellipse_path: "rr_depth" must be set to a value greater '
                                  "than zero!")
-            self.differentials = _choice(props, "differentials", "auto", DIFFERENTIAL_MODES)
+            self.differentials = choice(props, "differentials", "auto", DIFFERENTIAL_MODES, "ellipse_path")
             self.offset = _number(props, "offset", DEFAULT_OFFSET, 0.0, 16.0)
             self.jitter = bool(props["jitter"]) if "jitter" in props else None
             self.spp_exponent_default = "spp_exponent" not in props
             self.spp_exponent = _number(props, "spp_exponent", DEFAULT_SPP_EXPONENT, 0.0, 1.0)
-            self.rough = _choice(props, "rough", "glossy", ROUGH_MODES)
+            self.rough = choice(props, "rough", "glossy", ROUGH_MODES, "ellipse_path")
             self.footprint_aovs = bool(props.get("footprint_aovs", False))
             self._axis = None      # camera axis of the sensor being rendered
             self._near_clip = 0.0  # ... and its near-clip distance

@@ -9,7 +9,6 @@ is the benchmark's job.
 """
 import argparse
 import itertools
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,9 @@ def main(argv=None):
 
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
-    import mi_ellipse  # noqa: F401
+    import mi_ellipse
+    mi_ellipse.register()
+    from mi_ellipse.plugins.ellipse_path import footprint_textures
     from mi_ellipse.reference import get_reference, BOX
     from mi_ellipse.scenes import SceneFile, load_scene
     from mi_ellipse.textures import ensure_scene_textures
@@ -39,7 +40,7 @@ def main(argv=None):
     params = sf.params({})
     ref = get_reference(sf, params).image(BOX)
     scene = load_scene(sf, params)
-    tex = [n for n in _textures(scene)][0]
+    tex = footprint_textures(scene)[0][0]
     grid = [list(map(float, getattr(args, k).split(","))) for k in
             ("radius", "max_minor_texels", "reconstruction", "max_eccentricity", "alpha")]
     rows = []
@@ -67,30 +68,10 @@ def main(argv=None):
         Path(args.out).write_text(text)
 
 
-def _textures(scene):
-    for shape in scene.shapes():
-        em = shape.emitter()
-        for obj in (shape.bsdf(), em):
-            if obj is None:
-                continue
-            import mitsuba as mi
-            for k, v in mi.traverse(obj).properties.items():
-                node = v[2]
-                if getattr(node, "needs_footprint", False):
-                    yield node
-
-
 def _mean_texels(scene, tex):
     """Mean texels per lookup over the image's primary hits."""
-    import drjit as dr
-    import mitsuba as mi
-    sensor = scene.sensors()[0]
-    w, h = sensor.film().crop_size()
-    idx = dr.arange(mi.UInt32, w * h)
-    pos = mi.Point2f((mi.Float(idx % w) + 0.5) / w, (mi.Float(idx // w) + 0.5) / h)
-    ray, _ = sensor.sample_ray_differential(0.0, 0.5, pos, mi.Point2f(0.5))
-    si = scene.ray_intersect(ray)
-    si.compute_uv_partials(ray)
+    from mi_ellipse.bench_filter import primary_hits
+    si = primary_hits(scene)
     count = np.array(tex.footprint_info(si, si.is_valid())[3])
     valid = np.array(si.is_valid())
     return float(count[valid].mean())

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mi_ellipse.cli import build_parser, main
-from mi_ellipse.scenes import SceneError, SceneFile, builtin_twin, supersampled
+from mi_ellipse.cli import main
+from mi_ellipse.scenes import SceneFile, builtin_twin, supersampled
 from mi_ellipse.textures import TEXTURES, checker, ensure_scene_textures, zoneplate
 
 ROOT = Path(__file__).resolve().parent.parent

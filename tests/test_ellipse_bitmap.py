@@ -1,6 +1,5 @@
 """ellipse_bitmap as a drop-in for Mitsuba's bitmap (issue 2): loading,
 parity of nearest/bilinear with bitmap, the pyramid, and every error path."""
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest

@@ -5,7 +5,6 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from lookup_utils import evaluate
 
 
 def numpy_projection(kind, p):

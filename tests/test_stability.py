@@ -24,9 +24,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-import mi_ellipse
 from mi_ellipse.selftest import (SPECIAL_VALUES, TEXTURES, adversarial_lookups, check_lookups,
-                                 documented_bound, evaluate, footprint_counts)
+                                 documented_bound, evaluate)
 
 pytestmark = pytest.mark.stability
 
