@@ -80,6 +80,33 @@ def ellipse_axes(a: mi.Vector2f, b: mi.Vector2f) -> Ellipse:
     return Ellipse(major * scale, minor * scale, cos, sin, valid, huge)
 
 
+def footprint(duv_dx, duv_dy, to_uv, width: float, height: float, radius) -> Ellipse:
+    """The footprint ellipse in level-0 texels of a ``width`` x ``height``
+    texture: the circle of ``radius`` pixels mapped by the uv partials (per
+    pixel step), then by ``to_uv``'s linear part.
+
+    Whether it is undefined (NaN) or infinite is decided on the raw partials:
+    ``to_uv``'s product can turn an infinite one into NaN (0 * inf)."""
+    dx = to_uv @ mi.Vector2f(duv_dx)
+    dy = to_uv @ mi.Vector2f(duv_dy)
+    e = ellipse_axes(mi.Vector2f(dx.x * width * radius, dx.y * height * radius),
+                     mi.Vector2f(dy.x * width * radius, dy.y * height * radius))
+    parts = (duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
+    part_nan = dr.isnan(parts[0]) | dr.isnan(parts[1]) | dr.isnan(parts[2]) | dr.isnan(parts[3])
+    part_inf = logical_not(part_nan) & (dr.isinf(parts[0]) | dr.isinf(parts[1]) |
+                                        dr.isinf(parts[2]) | dr.isinf(parts[3]))
+    return Ellipse(e.major, e.minor, e.cos, e.sin, e.valid & logical_not(part_inf),
+                   e.huge | part_inf)
+
+
+def with_stand_in(e: Ellipse) -> Ellipse:
+    """``e`` with a unit circle where it is undefined or infinite (these take
+    the documented branches), so that no NaN reaches a level or an index
+    (scalar variants raise on int(NaN), JIT ones would gather anywhere)."""
+    return Ellipse(dr.select(e.valid, e.major, 1.0), dr.select(e.valid, e.minor, 1.0),
+                   e.cos, e.sin, e.valid, e.huge)
+
+
 def clamp_eccentricity(e: Ellipse, max_eccentricity) -> Ellipse:
     """Enlarge the minor radius so that major / minor <= max_eccentricity."""
     minor = dr.maximum(e.minor, e.major / max_eccentricity)

@@ -10,7 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_ellipse.ellipse import Ellipse, ellipse_axes, logical_not
+from mi_ellipse.ellipse import footprint, logical_not, with_stand_in
 from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
@@ -342,29 +342,9 @@ def _define_class():
             elif ft == "bilinear":
                 value = lk.bilinear(uv, good)
             else:
-                w, h = float(self.pyramid.width), float(self.pyramid.height)
-                r = self._params[0]
-                dx = self._to_uv @ mi.Vector2f(duv_dx)
-                dy = self._to_uv @ mi.Vector2f(duv_dy)
-                e = ellipse_axes(mi.Vector2f(dx.x * w * r, dx.y * h * r),
-                                 mi.Vector2f(dy.x * w * r, dy.y * h * r))
-                # An infinite partial is decided before to_uv, whose product
-                # can turn it into NaN (0 * inf; scalar variants, or any
-                # to_uv that is not the identity).
-                parts = (duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
-                part_nan = dr.isnan(parts[0]) | dr.isnan(parts[1]) | dr.isnan(parts[2]) | \
-                    dr.isnan(parts[3])
-                part_inf = logical_not(part_nan) & (dr.isinf(parts[0]) | dr.isinf(parts[1]) |
-                                                    dr.isinf(parts[2]) | dr.isinf(parts[3]))
-                e = Ellipse(e.major, e.minor, e.cos, e.sin, e.valid & logical_not(part_inf),
-                            e.huge | part_inf)
-                # Undefined and infinite footprints take the documented
-                # branches; a unit circle stands in for them so that no NaN
-                # reaches a level or an index (scalar variants raise on
-                # int(NaN), JIT ones would gather anywhere).
-                e_in = e
-                e = Ellipse(dr.select(e.valid, e.major, 1.0), dr.select(e.valid, e.minor, 1.0),
-                            e.cos, e.sin, e.valid, e.huge)
+                e_raw = footprint(duv_dx, duv_dy, self._to_uv, float(self.pyramid.width),
+                                  float(self.pyramid.height), self._params[0])
+                e = with_stand_in(e_raw)
                 if ft == "ewa":
                     value, level, count = lk.ewa(uv, e, self._params, good)
                 else:
@@ -382,7 +362,7 @@ def _define_class():
                         count = dr.select(fine, 8 * taps, 4)
                     value = dr.select(undefined, lk.bilinear(uv, undefined), value)
                     value = dr.select(huge, lk.coarsest(huge), value)
-                e = e_in
+                e = e_raw  # footprint_info reports the footprint as given
             value = dr.select(bad, lk.coarsest(bad), value)
             return value, e, level, count
 
