@@ -154,24 +154,14 @@ def level_sizes(width: int, height: int):
     return sizes
 
 
-def _box_matrix(n_fine: int, n_coarse: int) -> np.ndarray:
-    """(n_coarse, n_fine) matrix of a fractional box filter: row i averages the
-    finer texels covered by [i, i+1) * n_fine / n_coarse, weighted by overlap."""
-    scale = n_fine / n_coarse
-    m = np.zeros((n_coarse, n_fine), dtype=np.float64)
-    for i in range(n_coarse):
-        lo, hi = i * scale, (i + 1) * scale
-        for j in range(int(math.floor(lo)), min(n_fine, int(math.ceil(hi)))):
-            m[i, j] = (min(hi, j + 1) - max(lo, j)) / scale
-    return m
-
-
 @functools.lru_cache(maxsize=128)
 def _box_taps(n_fine: int, n_coarse: int):
-    """The non-zero entries of :func:`_box_matrix`, row by row: fine indices
-    and weights, both (n_coarse, k), k <= 3 (a coarse texel spans at most two
-    finer ones), zero-weight padding. Multiplying by the dense matrix costs
-    O(n^3) (38 s for a 2048^2 texture, ~40 min for 8192^2); the taps O(n^2).
+    """The fractional box filter from ``n_fine`` to ``n_coarse`` texels as
+    taps: coarse texel i averages the finer texels covered by [i, i+1) *
+    n_fine / n_coarse, weighted by overlap. Fine indices and weights, both
+    (n_coarse, k), k <= 3 (a coarse texel spans at most two finer ones),
+    zero-weight padding. (A dense matrix would cost O(n^3): 38 s for a 2048^2
+    texture, ~40 min for 8192^2; the taps O(n^2).)
     Cached per size (the pyramid is rebuilt at every optimisation step);
     callers must not modify the arrays."""
     scale = n_fine / n_coarse

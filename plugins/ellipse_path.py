@@ -492,9 +492,9 @@ def _define_class():
         def _render_wavefront(self, scene, sensor, sampler, block, film, pixel, jitter,
                               rfilter, sample=None, spp=1):
             ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter, sample, spp)
-            self._strata = jitter == "strata"  # read by _sample_loop (footprint scale)
             L, valid, aovs = self._sample(scene, sampler, ray, mi.Bool(True),
-                                          differentials=True, diff_scale=1.0)
+                                          differentials=True, diff_scale=1.0,
+                                          strata=jitter == "strata")
             # With a box filter, splat at the pixel (as Mitsuba's AD loop does).
             splat = pixel if rfilter.is_box_filter() else pos
             alpha = dr.select(valid, mi.Float(1.0), mi.Float(0.0))
@@ -561,16 +561,20 @@ def _define_class():
             return self._sample(scene, sampler, ray, mi.Bool(active),
                                 differentials=diff, diff_scale=scale)
 
-        def _sample(self, scene, sampler, ray, active, differentials, diff_scale):
+        def _sample(self, scene, sampler, ray, active, differentials, diff_scale,
+                    strata=False):
             """Radiance along ``ray``; ``differentials``: trace them (a
             Python-level switch), ``diff_scale``: factor that makes the ray's
-            differentials per pixel."""
+            differentials per pixel, ``strata``: the ray goes through a
+            stratum centre (footprints then default to spp^-1/2)."""
             if self.max_depth == 0:
                 return mi.Spectrum(0.0), mi.Bool(False), [mi.Float(0.0)] * len(self.aov_names())
-            return self._sample_loop(scene, sampler, ray, active, differentials, diff_scale)
+            return self._sample_loop(scene, sampler, ray, active, differentials, diff_scale,
+                                     strata)
 
         @dr.syntax
-        def _sample_loop(self, scene, sampler, ray_, active, differentials, diff_scale):
+        def _sample_loop(self, scene, sampler, ray_, active, differentials, diff_scale,
+                         strata):
             aov_count = len(self.aov_names())
 
             # --------------------- Configure loop state ----------------------
@@ -595,7 +599,7 @@ def _define_class():
             aovs_on = diff and aov_count > 0
             ray_flags = mi.RayFlags.All | mi.RayFlags.dNSdUV if diff else mi.RayFlags.All
             exponent = self.spp_exponent
-            if self.spp_exponent_default and getattr(self, "_strata", False):
+            if self.spp_exponent_default and strata:
                 exponent = 0.5  # each stratum's footprint: 1/sqrt(spp) of the pixel
             fp_scale = float(sampler.sample_count()) ** -exponent if diff else 1.0
             fp = self._camera_differentials(ray_, diff_scale) if diff else None
