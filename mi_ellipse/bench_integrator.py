@@ -317,7 +317,8 @@ def section_spp(cfg, out):
                                                  spp, seed=3), ref)
     _release(scene)
     scene = floor_scene("ewa", res)
-    variants = [("centres", dict(jitter=False, spp_exponent=0.0)),
+    variants = [("default (strata)", dict()),
+                ("centres", dict(jitter=False, spp_exponent=0.0)),
                 ("jitter, e=0", dict(jitter=True, spp_exponent=0.0)),
                 ("jitter, e=0.25", dict(jitter=True, spp_exponent=0.25)),
                 ("jitter, e=0.5", dict(jitter=True, spp_exponent=0.5))]
