@@ -207,8 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run the compact stability suite (mi_ellipse.selftest): "
                                    "random and adversarial lookups in every filter type; "
                                    "print cases, failures and loop counts.")
-    p.add_argument("--lookups", type=_positive_int, default=4000, metavar="N",
-                   help="random lookups per configuration (default: 4000)")
+    p.add_argument("--lookups", type=_positive_int, default=None, metavar="N",
+                   help="random lookups in all (default: mi_ellipse.selftest's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variant", default=DEFAULT_VARIANT)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -376,8 +376,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return _cmd_bench(args, argv)
         if args.command == "selftest":
             from . import selftest
-            rest = ["--lookups", str(args.lookups), "--seed", str(args.seed),
-                    "--variant", args.variant] + (["--json"] if args.json else [])
+            rest = (["--lookups", str(args.lookups)] if args.lookups else []) + [
+                "--seed", str(args.seed), "--variant", args.variant] + (
+                ["--json"] if args.json else [])
             return selftest.main(rest)
         if args.command == "maketx":
             return _cmd_maketx(args)
