@@ -19,7 +19,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .ellipse import clamp_eccentricity, level_covariance, level_of, logical_not as _not
+from .ellipse import Ellipse, clamp_eccentricity, level_covariance, level_of, logical_not as _not
 
 WRAP_MODES = ("repeat", "mirror", "clamp")
 
@@ -40,11 +40,32 @@ _FAR_TEXELS = float(2 ** 22)
 # EWA lane). Forward mode needs no hint.
 _SUM_LOOP = -1
 
-# Texels of a row handled per loop iteration in EWA (measured with
-# mi_ellipse.bench_filter on AVX2: 1 -> 2 -> 3 cut the lookup time by about
-# 35% and 10%; 4 gained nothing more).
-_UNROLL = 3
+# Texels of a span handled per loop iteration in EWA (measured with
+# mi_ellipse.bench_filter, AVX-512, spans along the ellipse's longer extent:
+# 2, 3, 4, 6 gave 90, 77, 72, 77 ms per 10^6 plane lookups).
+_UNROLL = 4
 _LOG2_E = 1.0 / math.log(2.0)
+
+
+# 2^f on [0, 1): least-squares fit for relative error, 1.4e-7 at most
+# (float32 ulp is 6e-8). A fraction of dr.exp2's instructions: no range
+# handling beyond the clamp below, which the EWA weights never need.
+_EXP2_POLY = (1.0, 0.6931529641151428, 0.24015454947948456, 0.05582358315587044,
+              0.008992594666779041, 0.0018762343097478151)
+
+
+def exp2_nonpositive(x):
+    """2^x for x <= 0 (relative error <= 1.4e-7); below -126 it is 2^-126
+    (a float32 exponent can hold no less), never 0 or a denormal."""
+    if not _is_jit():
+        return 2.0 ** max(x, -126.0)
+    x = dr.maximum(x, -126.0)
+    xi = dr.floor(x)
+    f = x - xi
+    p = _EXP2_POLY[-1]
+    for c in reversed(_EXP2_POLY[:-1]):
+        p = dr.fma(p, f, c)
+    return p * dr.reinterpret_array(mi.Float, (mi.Int32(xi) + 127) << 23)
 
 
 def blend(a, b, t):
@@ -81,8 +102,8 @@ class Lookups:
         # symbolic loop in reverse mode ("jit_var_schedule(): not permitted",
         # or "dirty variable" in a bigger kernel): with gradients tracked,
         # RGB texels are fetched as three scalar gathers (the padding is 0).
-        self.split_gathers = (_is_jit() and self.channels == 4
-                              and dr.grad_enabled(self.buf))
+        self.track_grad = _is_jit() and dr.grad_enabled(self.buf)
+        self.split_gathers = self.track_grad and self.channels == 4
         # Per-level tables, gathered per lane when the level varies.
         self.widths = [w for w, _ in pyramid.sizes]
         self.heights = [h for _, h in pyramid.sizes]
@@ -116,6 +137,22 @@ class Lookups:
         if isinstance(level, int) or not _is_jit():
             return 2.0 ** -int(level)
         return dr.gather(mi.Float, self.nominal_f, level)
+
+    def branch(self, cond, true_fn, false_fn, args):
+        """``true_fn(*args)`` where ``cond``, else ``false_fn(*args)``. In JIT
+        variants a symbolic conditional: a SIMD packet (or GPU warp) in which
+        no lane takes a side skips it, so rarely needed work (magnification,
+        fallbacks) costs nothing where no lane needs it, unlike a
+        ``dr.select`` of both. With gradients tracked through the texels it
+        is that select: Dr.Jit 1.5 cannot forward-propagate a texel tangent
+        into a symbolic conditional that reads the texels without its
+        arguments ("outside of the current dr.isolate_grad() scope")."""
+        if not self.track_grad:
+            return dr.if_stmt(args=args, cond=cond, true_fn=true_fn, false_fn=false_fn)
+        a, b = true_fn(*args), false_fn(*args)
+        if isinstance(a, tuple):
+            return tuple(dr.select(cond, x, y) for x, y in zip(a, b))
+        return dr.select(cond, a, b)
 
     def wrap(self, x, n, inv_n):
         """Wrap integer-valued float coordinates ``x`` into [0, n) (floats).
@@ -276,8 +313,6 @@ class Lookups:
         sxx, sxy, syy = sxx * (kx * kx), sxy * (kx * ky), syy * (ky * ky)
         det = dr.maximum(dr.fma(sxx, syy, -(sxy * sxy)), 1e-20)
         inv_det = dr.rcp(det)
-        qa, qb, qc = syy * inv_det, -2.0 * sxy * inv_det, sxx * inv_det
-        inv_syy = dr.rcp(syy)
         # Centre in level texels, whole periods off (repeat, mirror) or at
         # most _FAR_TEXELS out (clamp): from 2^24 on x + 1 == x in float32,
         # and the row loop never ended (uv = 1e6 on a 53-wide texture).
@@ -290,20 +325,40 @@ class Lookups:
             uy = dr.fma(-period, dr.floor(uv.y / period), uv.y)
             cx = dr.fma(ux, width, -0.5)
             cy = dr.fma(uy, height, -0.5)
-        ey = dr.sqrt(syy)
+        # Spans run along the ellipse's longer extent: a thin ellipse near
+        # the horizon is ~3 texels wide and ~20 long, and per-span work (the
+        # span ends, the line's wrap) and the unrolled tail are paid per
+        # span. (s, t) are the span and line axes: (x, y) or (y, x).
+        along_y = syy > sxx
+        ss = dr.select(along_y, syy, sxx)
+        tt = dr.select(along_y, sxx, syy)
+        cs = dr.select(along_y, cy, cx)
+        ct = dr.select(along_y, cx, cy)
+        ns = dr.select(along_y, height, width)
+        nt = dr.select(along_y, width, height)
+        inv_ns = dr.select(along_y, inv_h, inv_w)
+        inv_nt = dr.select(along_y, inv_w, inv_h)
+        width_u = mi.UInt32(width)
+        stride_s = dr.select(along_y, width_u, 1)
+        stride_t = dr.select(along_y, 1, width_u)
+        # The quadratic form scaled by -alpha log2(e): exp(-alpha q) is
+        # then the exp2 of it.
+        scale = -alpha * _LOG2_E * inv_det
+        qa, qb, qc = tt * scale, -2.0 * sxy * scale, ss * scale
+        inv_tt = dr.rcp(tt)
+        et = dr.sqrt(tt)
         w_edge = dr.exp(-alpha)
-        exp2_scale = -alpha * _LOG2_E  # exp(-alpha q) = exp2(exp2_scale q)
 
-        def span(y):
-            # x range of row y inside the ellipse: solve q(dx, dy) = 1.
-            dy = y - cy
-            half = dr.sqrt(dr.maximum(det * (syy - dy * dy), 0.0)) * inv_syy
-            xc = dr.fma(sxy * inv_syy, dy, cx)
-            return dr.ceil(xc - half), dr.floor(xc + half)
+        def span(t):
+            # s range of line t inside the ellipse: solve q(ds, dt) = 1.
+            dt = t - ct
+            half = dr.sqrt(dr.maximum(det * (tt - dt * dt), 0.0)) * inv_tt
+            sc = dr.fma(sxy * inv_tt, dt, cs)
+            return dr.ceil(sc - half), dr.floor(sc + half)
 
-        y_start = dr.ceil(cy - ey)
-        y_end = dr.floor(cy + ey)
-        x_start, x_end = span(y_start)
+        t_start = dr.ceil(ct - et)
+        t_end = dr.floor(ct + et)
+        s_start, s_end = span(t_start)
         # Average differences to the texel nearest the centre: a constant
         # texture then gives exactly its value (sum(w c) / sum(w) would be
         # off by rounding), and HDR values keep their precision. It carries
@@ -313,40 +368,41 @@ class Lookups:
         # not dominate all uses").
         ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
-        def body(x, x_end, y, acc, wsum, count):
-            # _UNROLL texels of the row per iteration: the per-iteration work
-            # (row wrap, next row's span, loop test) is shared by them, at
-            # the price of (_UNROLL - 1) / 2 masked slots per row on average.
-            dy = y - cy
-            q_row, qb_row = qc * dy * dy, qb * dy
-            row = offset + mi.UInt32(self.wrap(y, height, inv_h) * width)
-            xw = self.wrap(x, width, inv_w)
+        def body(s, s_end, t, acc, wsum, count):
+            # _UNROLL texels of the span per iteration: the per-iteration
+            # work (line wrap, next span's ends, loop test) is shared by them,
+            # at the price of (_UNROLL - 1) / 2 masked slots per span.
+            dt = t - ct
+            q_line, qb_line = qc * dt * dt, qb * dt
+            line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
+            sw = self.wrap(s, ns, inv_ns)
             for k in range(_UNROLL):
-                xk = x + float(k)
+                sk = s + float(k)
                 if k:
-                    xw = self.step_wrapped(xw, xk, width, inv_w)
-                inside = xk <= x_end
-                dx = xk - cx
-                q = dr.fma(dr.fma(qa, dx, qb_row), dx, q_row)
-                w = dr.select(inside & (q < 1.0), dr.exp2(exp2_scale * q) - w_edge, 0.0)
-                texel = self.gather_index(row + mi.UInt32(xw), active & (w > 0))
+                    sw = self.step_wrapped(sw, sk, ns, inv_ns)
+                ds = sk - cs
+                q = dr.fma(dr.fma(qa, ds, qb_line), ds, q_line)
+                # Past the rim (q >= 1) the weight is <= 0: cut to 0.
+                inside = sk <= s_end
+                w = dr.select(inside, dr.maximum(exp2_nonpositive(q) - w_edge, 0.0), 0.0)
+                texel = self.gather_index(line + mi.UInt32(sw) * stride_s, inside)
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
                 if self.count_texels:  # only for footprint_info (AOVs, tests)
                     count = count + dr.select(inside, 1, 0)
-            # Advance along the row, or to the next row's span.
-            x = x + float(_UNROLL)
-            next_row = x > x_end
-            y = dr.select(next_row, y + 1.0, y)
-            xs, xe = span(y)
-            x = dr.select(next_row, xs, x)
-            x_end = dr.select(next_row, xe, x_end)
-            return x, x_end, y, acc, wsum, count
+            # Advance along the span, or to the next line's span.
+            s = s + float(_UNROLL)
+            next_line = s > s_end
+            t = dr.select(next_line, t + 1.0, t)
+            s0, s1 = span(t)
+            s = dr.select(next_line, s0, s)
+            s_end = dr.select(next_line, s1, s_end)
+            return s, s_end, t, acc, wsum, count
 
         state = dr.while_loop(
-            state=(x_start, x_end, y_start, self.zero(), mi.Float(0.0), mi.UInt32(0)),
-            cond=lambda x, x_end, y, acc, wsum, count: active & (y <= y_end),
-            body=body, labels=("x", "x_end", "y", "acc", "wsum", "count"),
+            state=(s_start, s_end, t_start, self.zero(), mi.Float(0.0), mi.UInt32(0)),
+            cond=lambda s, s_end, t, acc, wsum, count: active & (t <= t_end),
+            body=body, labels=("s", "s_end", "t", "acc", "wsum", "count"),
             label="ewa_texels", max_iterations=_SUM_LOOP)
         _, _, _, acc, wsum, count = state
         return ref, acc, wsum, count
@@ -372,28 +428,35 @@ class Lookups:
         at_top = active & _not(magnify) & (e.huge | (l0 >= top))
         run = active & _not(magnify) & _not(at_top)
 
-        l0u = mi.UInt32(dr.minimum(l0, top))
-        l1u = dr.minimum(l0u + 1, top)
-        ref0, acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
-        run1 = run & (t > 0)
-        ref1, acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
+        def levels(uv, major, minor, cos, sin, l0, t):
+            # The two levels around lvl, blended: the level never pops.
+            e = Ellipse(major, minor, cos, sin, True, False)
+            l0u = mi.UInt32(dr.minimum(l0, top))
+            l1u = dr.minimum(l0u + 1, top)
+            ref0, acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
+            run1 = run & (t > 0)
+            ref1, acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
+            v0 = ref0 + acc0 / dr.select(wsum0 > 0, wsum0, 1.0)
+            v1 = ref1 + acc1 / dr.select(wsum1 > 0, wsum1, 1.0)
+            if not self.always_hits:
+                # An ellipse that catches no texel centre (possible only with
+                # reconstruction <= 1/2 and a tiny minor radius) falls back to
+                # bilinear. With more, the ellipse holds a disc of radius > 0.71
+                # texel, which always holds a texel centre: no fallback traced
+                # (were one missed, the value would be the centre's texel).
+                v0 = self.branch(run & (wsum0 <= 0), lambda uv, v: self.bilinear(uv, True, l0u),
+                                 lambda uv, v: v, (uv, v0))
+                v1 = self.branch(run1 & (wsum1 <= 0), lambda uv, v: self.bilinear(uv, True, l1u),
+                                 lambda uv, v: v, (uv, v1))
+            return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)
 
-        v0 = ref0 + acc0 / dr.select(wsum0 > 0, wsum0, 1.0)
-        v1 = ref1 + acc1 / dr.select(wsum1 > 0, wsum1, 1.0)
-        if not self.always_hits:
-            # An ellipse that catches no texel centre (possible only with
-            # reconstruction <= 1/2 and a tiny minor radius) falls back to
-            # bilinear. With more, the ellipse holds a disc of radius > 0.71
-            # texel, which always holds a texel centre: no fallback traced
-            # (were one missed, the value would be the centre's texel).
-            empty0 = run & (wsum0 <= 0)
-            empty1 = run1 & (wsum1 <= 0)
-            v0 = dr.select(empty0, self.bilinear(uv, empty0, l0u), v0)
-            v1 = dr.select(empty1, self.bilinear(uv, empty1, l1u), v1)
-        value = blend(v0, v1, dr.select(run1, t, 0.0))
+        def no_levels(uv, major, minor, cos, sin, l0, t):
+            return self.zero(), mi.UInt32(0)
 
-        value = dr.select(magnify, self.bilinear(uv, magnify), value)
+        value, count = self.branch(run, levels, no_levels, (uv, e.major, e.minor, e.cos, e.sin, l0, t))
+        value = self.branch(magnify, lambda uv, v: self.bilinear(uv, True), lambda uv, v: v,
+                            (uv, value))
         value = dr.select(at_top, self.coarsest(at_top), value)
         level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
-        count = dr.select(run, n0 + n1, dr.select(magnify, 4, 1))
+        count = dr.select(run, count, dr.select(magnify, 4, 1))
         return value, level, count

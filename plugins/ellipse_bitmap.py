@@ -379,8 +379,9 @@ def _define_class():
         def _decode_rgb(self):
             if self.channels == 1:
                 return (lambda t: t), (lambda: mi.Float(0.0))
-            vec4 = self.lookups.vec4
-            return (lambda t: t), (lambda: vec4(0.0))
+            # Texels are fetched as RGBA packets; only RGB is averaged.
+            vec3 = mi.Vector3f if dr.is_jit_v(mi.Float) else dr.scalar.Array3f
+            return (lambda t: vec3(t.x, t.y, t.z)), (lambda: vec3(0.0))
 
         def _value3(self, v):
             if self.channels == 1:
