@@ -561,6 +561,52 @@ def _define_class():
             return self._sample(scene, sampler, ray, mi.Bool(active),
                                 differentials=diff, diff_scale=scale)
 
+        def _footprint_at(self, si, ray, fp, s, fp_scale, cam):
+            """Set ``si.duv_dx``/``si.duv_dy`` from the ray footprint ``fp``
+            (offset rays ``s`` pixels out, 0: the derivative), zero where
+            there is none; ``cam``: the camera approximation for lanes whose
+            footprint was lost (``rough``), None for none. Returns the unit
+            ray direction, the position and the uv derivatives per pixel,
+            and where the footprint is defined."""
+            d_in = mi.Vector3f(ray.d)                         # Incoming unit direction
+            D = d_in * fp.scale
+            # Ray parameter from the geometry (si.t is relative to the
+            # skipping ray after hidden emitters)
+            tau = dr.fma(dr.dot(si.p - ray.o, d_in), dr.rcp(fp.scale), fp.lead)
+            dp_x = _transfer(si.n, D, tau, fp.dO_x, fp.dD_x, 0.0)
+            dp_y = _transfer(si.n, D, tau, fp.dO_y, fp.dD_y, 0.0)
+            duv_x = _uv_partials(si, dp_x)
+            duv_y = _uv_partials(si, dp_y)
+            if self.offset > 0:
+                tex_x = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_x, fp.dD_x, s))
+                tex_y = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_y, fp.dD_y, s))
+            else:
+                tex_x, tex_y = duv_x, duv_y
+            if cam is not None:
+                # pbrt-v4: as if the camera saw the point directly.
+                cam_x, cam_y = _camera_partials(si, *cam, self._axis)
+                tex_x = dr.select(fp.ok, tex_x, cam_x)
+                tex_y = dr.select(fp.ok, tex_y, cam_y)
+                if self.rough == "glossy":
+                    fp_ok = _not(fp.diffuse) & si.is_valid()
+                else:
+                    fp_ok = si.is_valid()
+            else:
+                fp_ok = fp.ok & si.is_valid()
+            si.duv_dx = dr.select(fp_ok, tex_x * fp_scale, mi.Vector2f(0.0))
+            si.duv_dy = dr.select(fp_ok, tex_y * fp_scale, mi.Vector2f(0.0))
+            return d_in, dp_x, dp_y, duv_x, duv_y, fp_ok
+
+        def _footprint_aovs(self, si, active, aov, aov_done, aov_pairs):
+            """The footprint AOVs of the first footprint texture hit by the
+            ``active`` lanes (those with a footprint)."""
+            for tex, shape in aov_pairs:
+                here = active & _not(aov_done) & (si.shape == mi.ShapePtr(shape))
+                info = tex.footprint_info(si, here)
+                aov = [dr.select(here, mi.Float(info[c]), aov[c]) for c in range(len(aov))]
+                aov_done |= here
+            return aov, aov_done
+
         def _sample(self, scene, sampler, ray, active, differentials, diff_scale,
                     strata=False):
             """Radiance along ``ray``; ``differentials``: trace them (a
@@ -620,156 +666,147 @@ def _define_class():
                 pi_after = self.skip_area_emitters(scene, si_skip.spawn_ray(ray.d), True, skip)
                 pi = dr.select(skip, pi_after, pi)
 
-            # (aov_pairs holds textures: as loop state Dr.Jit would traverse
-            # their texel buffers)
-            while dr.hint(active, max_iterations=self.max_depth, label="ellipse_path",
-                          exclude=[aov_pairs]):
-                si = pi.compute_surface_interaction(ray, ray_flags)
-
-                # ------------------- Pixel footprint at the hit -------------------
+            if dr.hint(self.max_depth == 1, mode="scalar"):
+                # One vertex, no loop: what the loop below does in its one
+                # iteration. (As loop state the path state would be
+                # loop-invariant, and Dr.Jit traces such a body twice, the
+                # texture lookups with it: ~1 ms per render with EWA.)
+                si = pi.compute_surface_interaction(ray, ray_flags, active)
                 if dr.hint(diff, mode="scalar"):
-                    # Offset rays only at the primary hit; later the derivative.
-                    s = dr.select(depth == 0, self.offset, 0.0)
-                    d_in = mi.Vector3f(ray.d)                     # Incoming unit direction
-                    D = d_in * fp.scale
-                    # Ray parameter from the geometry (si.t is relative to the
-                    # skipping ray after hidden emitters)
-                    tau = dr.fma(dr.dot(si.p - ray.o, d_in), dr.rcp(fp.scale), fp.lead)
-                    dp_x = _transfer(si.n, D, tau, fp.dO_x, fp.dD_x, 0.0)
-                    dp_y = _transfer(si.n, D, tau, fp.dO_y, fp.dD_y, 0.0)
-                    duv_x = _uv_partials(si, dp_x)
-                    duv_y = _uv_partials(si, dp_y)
-                    if dr.hint(self.offset > 0, mode="scalar"):
-                        tex_x = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_x, fp.dD_x, s))
-                        tex_y = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_y, fp.dD_y, s))
-                    else:
-                        tex_x, tex_y = duv_x, duv_y
-                    if dr.hint(rough_camera, mode="scalar"):
-                        # pbrt-v4: as if the camera saw the point directly.
-                        cam_x, cam_y = _camera_partials(si, *cam, self._axis)
-                        tex_x = dr.select(fp.ok, tex_x, cam_x)
-                        tex_y = dr.select(fp.ok, tex_y, cam_y)
-                        if dr.hint(self.rough == "glossy", mode="scalar"):
-                            fp_ok = _not(fp.diffuse) & si.is_valid()
-                        else:
-                            fp_ok = si.is_valid()
-                    else:
-                        fp_ok = fp.ok & si.is_valid()
-                    si.duv_dx = dr.select(fp_ok, tex_x * fp_scale, mi.Vector2f(0.0))
-                    si.duv_dy = dr.select(fp_ok, tex_y * fp_scale, mi.Vector2f(0.0))
-
+                    fp_ok = self._footprint_at(si, ray, fp, self.offset, fp_scale,
+                                               cam if rough_camera else None)[-1]
                     if dr.hint(aovs_on, mode="scalar"):
-                        for tex, shape in aov_pairs:
-                            here = (active & fp_ok & _not(aov_done)
-                                    & (si.shape == mi.ShapePtr(shape)))
-                            info = tex.footprint_info(si, here)
-                            for c in range(aov_count):
-                                aov[c] = dr.select(here, mi.Float(info[c]), aov[c])
-                            aov_done |= here
-
-                # ---------------------- Direct emission ----------------------
-                # (In scalar variants only if an emitter was hit: no null calls.)
+                        aov, aov_done = self._footprint_aovs(si, active & fp_ok, aov,
+                                                             aov_done, aov_pairs)
+                # Directly visible emission (the MIS weight of a first vertex is 1).
                 if dr.hint(jit or si.emitter(scene) is not None, mode="scalar"):
                     ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
-                    # (select: scalar variants ignore the mask)
-                    em_pdf = dr.select(prev_bsdf_delta, 0.0, scene.pdf_emitter_direction(
-                        prev_si, ds, _not(prev_bsdf_delta)))
-                    mis_bsdf = _mis_weight(prev_bsdf_pdf, em_pdf)
-                    em_val = ds.emitter.eval(si, prev_bsdf_pdf > 0.0)
-                    result = dr.fma(throughput, em_val * mis_bsdf, result)
-
-                # Continue tracing the path at this point?
-                active_next = (depth + 1 < self.max_depth) & si.is_valid()
-
-                # Scalar variants stop here at the end of a path (JIT variants
-                # run the rest masked, as `path` does). With max_depth = 1 no
-                # path continues: nothing below is traced at all (it would
-                # only add masked emitter sampling and texture lookups to the
-                # kernel; tracing them cost ~3 ms per render on plane.xml).
-                if self.max_depth != 1 and dr.hint(jit or active_next, mode="scalar"):
-                    bsdf = si.bsdf(ray)
-
-                    # ---------------------- Emitter sampling ----------------------
-                    active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                    ds, em_weight = scene.sample_emitter_direction(
-                        si, sampler.next_2d(), True, active_em)
-                    active_em &= ds.pdf != 0.0
-                    wo = si.to_local(ds.d)
-
-                    # ------ Evaluate BSDF * cos(theta) and sample direction -------
-                    sample_1 = sampler.next_1d()
-                    sample_2 = sampler.next_2d()
-                    bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
-                        bsdf_ctx, si, wo, sample_1, sample_2, active)
-
-                    # --------------- Emitter sampling contribution ----------------
-                    mis_em = dr.select(ds.delta, 1.0, _mis_weight(ds.pdf, bsdf_pdf))
-                    result = dr.select(active_em,
-                                       dr.fma(throughput, bsdf_val * em_weight * mis_em, result),
-                                       result)
-
-                    # ---------------------- BSDF sampling ----------------------
-                    wo_world = si.to_world(bsdf_sample.wo)
-                    ray = si.spawn_ray(wo_world)
-
-                    # ----------- Differentials through specular vertices -----------
-                    if dr.hint(diff, mode="scalar"):
-                        delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
-                        null = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)
-                        reflected = mi.has_flag(bsdf_sample.sampled_type,
-                                                mi.BSDFFlags.DeltaReflection)
-                        refracted = (mi.has_flag(bsdf_sample.sampled_type,
-                                                 mi.BSDFFlags.DeltaTransmission)
-                                     & (bsdf_sample.eta != 1.0))
-                        dd_in_x = (fp.dD_x - d_in * dr.dot(d_in, fp.dD_x)) * dr.rcp(fp.scale)
-                        dd_in_y = (fp.dD_y - d_in * dr.dot(d_in, fp.dD_y)) * dr.rcp(fp.scale)
-                        n_sh = si.sh_frame.n
-                        dn_x = si.dn_du * duv_x.x + si.dn_dv * duv_x.y
-                        dn_y = si.dn_du * duv_y.x + si.dn_dv * duv_y.y
-                        eta_rel = dr.rcp(bsdf_sample.eta)
-                        fp.dD_x = _scatter_delta(d_in, dd_in_x, n_sh, dn_x, wo_world, eta_rel,
-                                                 reflected, refracted)
-                        fp.dD_y = _scatter_delta(d_in, dd_in_y, n_sh, dn_y, wo_world, eta_rel,
-                                                 reflected, refracted)
-                        fp.dO_x, fp.dO_y = dp_x, dp_y
-                        fp.scale = mi.Float(1.0)
-                        fp.lead = mi.Float(0.0)
-                        fp.ok &= delta | null
-                        fp.diffuse |= mi.has_flag(bsdf_sample.sampled_type,
-                                                  mi.BSDFFlags.Diffuse)
-
-                    # ------ Update loop variables based on current interaction ------
-                    throughput *= bsdf_weight
-                    eta *= bsdf_sample.eta
-                    valid_ray |= (active & si.is_valid()
-                                  & _not(mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)))
-
-                    # Information about the current vertex needed by the next iteration
-                    prev_si = mi.Interaction3f(si)
-                    prev_bsdf_pdf = bsdf_sample.pdf
-                    prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
-
-                    # -------------------- Stopping criterion ---------------------
-                    depth = dr.select(si.is_valid(), depth + 1, depth)
-                    throughput_max = dr.max(mi.unpolarized_spectrum(throughput))
-                    rr_prob = dr.minimum(throughput_max * dr.square(eta), 0.95)
-                    rr_active = depth >= self.rr_depth
-                    rr_continue = sampler.next_1d() < rr_prob
-                    throughput = dr.select(rr_active, throughput * dr.rcp(dr.detach(rr_prob)),
-                                           throughput)
-                    active = active_next & (_not(rr_active) | rr_continue) & (throughput_max != 0.0)
-
-                    pi = scene.ray_intersect_preliminary(ray, coherent=False, active=active)
-
+                    result = dr.fma(throughput, ds.emitter.eval(si, active), result)
+                if dr.hint(jit, mode="scalar"):
+                    valid_ray |= (active & si.is_valid() & _not(mi.has_flag(
+                        si.bsdf(ray).flags(), mi.BSDFFlags.Null)))
                 else:
-                    if dr.hint(jit, mode="scalar"):
-                        # max_depth = 1: as the branch above would, minus what
-                        # only a continuing path needs.
-                        valid_ray |= (active & si.is_valid() & _not(mi.has_flag(
-                            si.bsdf(ray).flags(), mi.BSDFFlags.Null)))
+                    valid_ray |= active & si.is_valid()
+            else:
+                # (aov_pairs holds textures: as loop state Dr.Jit would traverse
+                # their texel buffers)
+                while dr.hint(active, max_iterations=self.max_depth, label="ellipse_path",
+                              exclude=[aov_pairs]):
+                    si = pi.compute_surface_interaction(ray, ray_flags)
+
+                    # ------------------- Pixel footprint at the hit -------------------
+                    if dr.hint(diff, mode="scalar"):
+                        # Offset rays only at the primary hit; later the derivative.
+                        d_in, dp_x, dp_y, duv_x, duv_y, fp_ok = self._footprint_at(
+                            si, ray, fp, dr.select(depth == 0, self.offset, 0.0), fp_scale,
+                            cam if rough_camera else None)
+                        if dr.hint(aovs_on, mode="scalar"):
+                            aov, aov_done = self._footprint_aovs(si, active & fp_ok, aov,
+                                                                 aov_done, aov_pairs)
+
+                    # ---------------------- Direct emission ----------------------
+                    # (In scalar variants only if an emitter was hit: no null calls.)
+                    if dr.hint(jit or si.emitter(scene) is not None, mode="scalar"):
+                        ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
+                        # (select: scalar variants ignore the mask)
+                        em_pdf = dr.select(prev_bsdf_delta, 0.0, scene.pdf_emitter_direction(
+                            prev_si, ds, _not(prev_bsdf_delta)))
+                        mis_bsdf = _mis_weight(prev_bsdf_pdf, em_pdf)
+                        em_val = ds.emitter.eval(si, prev_bsdf_pdf > 0.0)
+                        result = dr.fma(throughput, em_val * mis_bsdf, result)
+
+                    # Continue tracing the path at this point?
+                    active_next = (depth + 1 < self.max_depth) & si.is_valid()
+
+                    # Scalar variants stop here at the end of a path (JIT variants
+                    # run the rest masked, as `path` does). With max_depth = 1 no
+                    # path continues: nothing below is traced at all (it would
+                    # only add masked emitter sampling and texture lookups to the
+                    # kernel; tracing them cost ~3 ms per render on plane.xml).
+                    if self.max_depth != 1 and dr.hint(jit or active_next, mode="scalar"):
+                        bsdf = si.bsdf(ray)
+
+                        # ---------------------- Emitter sampling ----------------------
+                        active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                        ds, em_weight = scene.sample_emitter_direction(
+                            si, sampler.next_2d(), True, active_em)
+                        active_em &= ds.pdf != 0.0
+                        wo = si.to_local(ds.d)
+
+                        # ------ Evaluate BSDF * cos(theta) and sample direction -------
+                        sample_1 = sampler.next_1d()
+                        sample_2 = sampler.next_2d()
+                        bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
+                            bsdf_ctx, si, wo, sample_1, sample_2, active)
+
+                        # --------------- Emitter sampling contribution ----------------
+                        mis_em = dr.select(ds.delta, 1.0, _mis_weight(ds.pdf, bsdf_pdf))
+                        result = dr.select(active_em,
+                                           dr.fma(throughput, bsdf_val * em_weight * mis_em, result),
+                                           result)
+
+                        # ---------------------- BSDF sampling ----------------------
+                        wo_world = si.to_world(bsdf_sample.wo)
+                        ray = si.spawn_ray(wo_world)
+
+                        # ----------- Differentials through specular vertices -----------
+                        if dr.hint(diff, mode="scalar"):
+                            delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
+                            null = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)
+                            reflected = mi.has_flag(bsdf_sample.sampled_type,
+                                                    mi.BSDFFlags.DeltaReflection)
+                            refracted = (mi.has_flag(bsdf_sample.sampled_type,
+                                                     mi.BSDFFlags.DeltaTransmission)
+                                         & (bsdf_sample.eta != 1.0))
+                            dd_in_x = (fp.dD_x - d_in * dr.dot(d_in, fp.dD_x)) * dr.rcp(fp.scale)
+                            dd_in_y = (fp.dD_y - d_in * dr.dot(d_in, fp.dD_y)) * dr.rcp(fp.scale)
+                            n_sh = si.sh_frame.n
+                            dn_x = si.dn_du * duv_x.x + si.dn_dv * duv_x.y
+                            dn_y = si.dn_du * duv_y.x + si.dn_dv * duv_y.y
+                            eta_rel = dr.rcp(bsdf_sample.eta)
+                            fp.dD_x = _scatter_delta(d_in, dd_in_x, n_sh, dn_x, wo_world, eta_rel,
+                                                     reflected, refracted)
+                            fp.dD_y = _scatter_delta(d_in, dd_in_y, n_sh, dn_y, wo_world, eta_rel,
+                                                     reflected, refracted)
+                            fp.dO_x, fp.dO_y = dp_x, dp_y
+                            fp.scale = mi.Float(1.0)
+                            fp.lead = mi.Float(0.0)
+                            fp.ok &= delta | null
+                            fp.diffuse |= mi.has_flag(bsdf_sample.sampled_type,
+                                                      mi.BSDFFlags.Diffuse)
+
+                        # ------ Update loop variables based on current interaction ------
+                        throughput *= bsdf_weight
+                        eta *= bsdf_sample.eta
+                        valid_ray |= (active & si.is_valid()
+                                      & _not(mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)))
+
+                        # Information about the current vertex needed by the next iteration
+                        prev_si = mi.Interaction3f(si)
+                        prev_bsdf_pdf = bsdf_sample.pdf
+                        prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
+
+                        # -------------------- Stopping criterion ---------------------
+                        depth = dr.select(si.is_valid(), depth + 1, depth)
+                        throughput_max = dr.max(mi.unpolarized_spectrum(throughput))
+                        rr_prob = dr.minimum(throughput_max * dr.square(eta), 0.95)
+                        rr_active = depth >= self.rr_depth
+                        rr_continue = sampler.next_1d() < rr_prob
+                        throughput = dr.select(rr_active, throughput * dr.rcp(dr.detach(rr_prob)),
+                                               throughput)
+                        active = active_next & (_not(rr_active) | rr_continue) & (throughput_max != 0.0)
+
+                        pi = scene.ray_intersect_preliminary(ray, coherent=False, active=active)
+
                     else:
-                        valid_ray |= active & si.is_valid()
-                    active = active & False  # stays a JIT mask in JIT variants
+                        if dr.hint(jit, mode="scalar"):
+                            # max_depth = 1: as the branch above would, minus what
+                            # only a continuing path needs.
+                            valid_ray |= (active & si.is_valid() & _not(mi.has_flag(
+                                si.bsdf(ray).flags(), mi.BSDFFlags.Null)))
+                        else:
+                            valid_ray |= active & si.is_valid()
+                        active = active & False  # stays a JIT mask in JIT variants
 
             return dr.select(valid_ray, result, 0.0), valid_ray, aov
 

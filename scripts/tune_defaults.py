@@ -1,11 +1,15 @@
 """Sweep ellipse_bitmap's footprint parameters on a scene: RMSE against the
-cached box reference, and mean texels touched, at 1 spp (pixel centres).
+cached box reference, mean texels touched, and render time, at 1 spp
+(pixel centres).
 
     python scripts/tune_defaults.py [--scene scenes/plane.xml] [--out docs/tuning.md]
 
-Accuracy only (deterministic at pixel centres), so a busy machine doesn't
-change the numbers; costs are texel counts (from the footprint AOVs), timing
-is the benchmark's job.
+The RMSE is deterministic (pixel centres) and the texel counts come from the
+footprint AOVs, so a busy machine changes neither. Times are medians of
+``--runs`` renders after a warm-up, as a ratio to the same scene rendered
+with ``filter_type=bilinear`` by the same integrator with the same
+differentials (the same scene, its texture switched), measured after each
+row (the tunables are opaque JIT values: every row runs the same kernel).
 """
 import argparse
 import itertools
@@ -23,6 +27,7 @@ def main(argv=None):
     ap.add_argument("--reconstruction", default="0.25,0.5,1")
     ap.add_argument("--max_eccentricity", default="8,16")
     ap.add_argument("--alpha", default="2")
+    ap.add_argument("--runs", type=int, default=7, help="timed renders per row (0: no timing)")
     args = ap.parse_args(argv)
 
     import mitsuba as mi
@@ -41,6 +46,10 @@ def main(argv=None):
     ref = get_reference(sf, params).image(BOX)
     scene = load_scene(sf, params)
     tex = footprint_textures(scene)[0][0]
+    # Same integrator, same differentials for both filters (ellipse_path
+    # would skip them for bilinear alone).
+    if hasattr(scene.integrator(), "differentials"):
+        scene.integrator().differentials = "on"
     grid = [list(map(float, getattr(args, k).split(","))) for k in
             ("radius", "max_minor_texels", "reconstruction", "max_eccentricity", "alpha")]
     rows = []
@@ -51,21 +60,46 @@ def main(argv=None):
         img = np.array(mi.render(scene, spp=1, seed=0))[..., :3]
         rmse = float(np.sqrt(np.mean((img - ref) ** 2)))
         count = _mean_texels(scene, tex)
-        rows.append((r, m, rec, e, a, rmse, count))
+        ratio = float("nan")
+        if args.runs:
+            # The same scene, its texture switched to bilinear: a second
+            # scene alive would join the emitter calls of this one's kernel.
+            ewa_ms = _median_ms(scene, args.runs)
+            tex.filter_type = "bilinear"
+            ratio = ewa_ms / _median_ms(scene, args.runs)
+            tex.filter_type = "ewa"
+        rows.append((r, m, rec, e, a, rmse, count, ratio))
         print(f"radius={r:g} max_minor_texels={m:g} reconstruction={rec:g} "
-              f"max_eccentricity={e:g} alpha={a:g}: RMSE {rmse:.5f}, texels {count:.1f}",
-              flush=True)
+              f"max_eccentricity={e:g} alpha={a:g}: RMSE {rmse:.5f}, texels {count:.1f}, "
+              f"time x bilinear {ratio:.2f}", flush=True)
     rows.sort(key=lambda t: t[5])
     lines = [f"# Footprint parameter sweep on `{args.scene}` (1 spp, pixel centres, box reference)",
              "", "`python scripts/tune_defaults.py --scene " + args.scene + "`", "",
              "| radius | max_minor_texels | reconstruction | max_eccentricity | alpha | RMSE "
-             "| texels/lookup |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r:g} | {m:g} | {rec:g} | {e:g} | {a:g} | {x:.5f} | {c:.1f} |"
-              for r, m, rec, e, a, x, c in rows]
+             "| texels/lookup | render time × bilinear |", "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r:g} | {m:g} | {rec:g} | {e:g} | {a:g} | {x:.5f} | {c:.1f} | {t:.2f} |"
+              for r, m, rec, e, a, x, c, t in rows]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
         Path(args.out).write_text(text)
+
+
+def _median_ms(scene, runs):
+    """Median wall time (ms) of a 1-spp render, after a warm-up render."""
+    import statistics
+    import time
+    import drjit as dr
+    import mitsuba as mi
+    dr.eval(mi.render(scene, spp=1))
+    times = []
+    for seed in range(runs):
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        dr.eval(mi.render(scene, spp=1, seed=seed))
+        dr.sync_thread()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
 
 
 def _mean_texels(scene, tex):
