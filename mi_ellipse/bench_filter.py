@@ -6,9 +6,10 @@ Part 1, throughput: 10^6 lookups whose (uv, duv_dx, duv_dy) come from the
 pixels of a checkerboard plane running to the horizon (camera ray
 differentials + ``compute_uv_partials``), evaluated by Mitsuba's built-in
 ``bitmap`` (bilinear) and each ``ellipse_bitmap`` filter type in
-``llvm_ad_rgb``. Each timing is the median of ``--runs`` after a warm-up
-(JIT compilation), with min-max spread; texels touched (mean, p99, max) come
-from ``footprint_info``.
+``llvm_ad_rgb``. Each timing is the median of ``--runs`` rounds (each round
+times every method, the fastest of 3 back-to-back evaluations, so machine
+load hits all alike) after a warm-up round (JIT compilation), with min-max
+spread; texels touched (mean, p99, max) come from ``footprint_info``.
 
 Part 2, the price of the pyramid: EWA with the default clamps against the
 brute-force level-0 convolution of the *unclamped* ellipse (numpy), as a
@@ -41,19 +42,21 @@ def primary_hits(scene):
     return si
 
 
+def _eval_time(fn):
+    """Seconds to evaluate ``fn()``, the queue drained before and after."""
+    import drjit as dr
+
+    dr.sync_thread()
+    t0 = time.perf_counter()
+    dr.eval(fn())
+    dr.sync_thread()
+    return time.perf_counter() - t0
+
+
 def median_eval_time(fn, runs: int):
     """(median, min, max) seconds of evaluating ``fn()`` over ``runs`` runs,
     after one untimed run that compiles the kernel."""
-    import drjit as dr
-
-    times = []
-    for i in range(runs + 1):
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        dr.eval(fn())
-        dr.sync_thread()
-        if i:
-            times.append(time.perf_counter() - t0)
+    times = [_eval_time(fn) for _ in range(runs + 1)][1:]
     return statistics.median(times), min(times), max(times)
 
 
@@ -98,16 +101,28 @@ def throughput(lanes: int, runs: int):
     methods = [("bitmap:bilinear", {"type": "bitmap", "filter_type": "bilinear"})]
     for ft in ("nearest", "bilinear", "trilinear", "anisotropic", "ewa"):
         methods.append((f"ellipse_bitmap:{ft}", {"type": "ellipse_bitmap", "filter_type": ft}))
+    textures = [(name, mi.load_dict(dict(d, data=mi.TensorXf(data)))) for name, d in methods]
+    # Rounds over all methods (not all runs of one, then the next): a busy
+    # shared machine slows every method of a round alike. In a round, a
+    # method's time is the fastest of 3 back-to-back evaluations: its own
+    # data in the caches, as in a loop of lookups (the first after another
+    # method's runs up to 2x slower for bitmap, whose 4 texels a lookup are
+    # memory-bound, and 1.2x for EWA).
+    times = {name: [] for name, _ in textures}
+    for i in range(runs + 1):
+        for name, tex in textures:
+            seconds = min(_eval_time(lambda: tex.eval(si)) for _ in range(3))
+            if i:  # round 0 compiles the kernels
+                times[name].append(seconds)
     rows = []
-    for name, d in methods:
-        tex = mi.load_dict(dict(d, data=mi.TensorXf(data)))
-        median, fastest, slowest = median_eval_time(lambda: tex.eval(si), runs)
+    for name, tex in textures:
         if name.startswith("ellipse"):
             count = np.array(tex.footprint_info(si)[3])
         else:
             count = np.full(lanes, 4.0)
-        rows.append(dict(method=name, seconds=median,
-                         spread=(fastest, slowest), mean_texels=float(count.mean()),
+        t = times[name]
+        rows.append(dict(method=name, seconds=statistics.median(t),
+                         spread=(min(t), max(t)), mean_texels=float(count.mean()),
                          p99_texels=float(np.percentile(count, 99)),
                          max_texels=float(count.max())))
     base = rows[0]
@@ -173,7 +188,7 @@ def pyramid_error_table(samples: int = 40, seed: int = 1):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lanes", type=int, default=1_000_000)
-    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--runs", type=int, default=15)
     ap.add_argument("--samples", type=int, default=40, help="lookups per pyramid-error cell")
     ap.add_argument("--out", default=None, help="also write the tables to this Markdown file")
     args = ap.parse_args(argv)
@@ -185,7 +200,7 @@ def main(argv=None):
 
     lines = ["# Filter cost and pyramid error\n",
              f"`python -m mi_ellipse.bench_filter --lanes {args.lanes} --runs {args.runs}`"
-             f" (llvm_ad_rgb; median of {args.runs} after a warm-up)\n",
+             f" (llvm_ad_rgb; median of {args.runs} interleaved rounds after a warm-up round)\n",
              "| method | ms / 10^6 lookups | spread | × bitmap bilinear | texels mean | p99 | max "
              "| ns / texel | per texel vs bitmap bilinear |",
              "|---|---|---|---|---|---|---|---|---|"]

@@ -5,11 +5,11 @@ cached box reference, mean texels touched, and render time, at 1 spp
     python scripts/tune_defaults.py [--scene scenes/plane.xml] [--out docs/tuning.md]
 
 The RMSE is deterministic (pixel centres) and the texel counts come from the
-footprint AOVs, so a busy machine changes neither. Times are medians of
-``--runs`` renders after a warm-up, as a ratio to the same scene rendered
-with ``filter_type=bilinear`` by the same integrator with the same
-differentials (the same scene, its texture switched), measured after each
-row (the tunables are opaque JIT values: every row runs the same kernel).
+footprint AOVs, so a busy machine changes neither. Times are the
+median over ``--runs`` pairs of renders of the ratio to the same scene
+rendered with ``filter_type=bilinear`` by the same integrator with the same
+differentials (the tunables are opaque JIT values: every row runs the same
+kernel).
 """
 import argparse
 import itertools
@@ -62,44 +62,57 @@ def main(argv=None):
         count = _mean_texels(scene, tex)
         ratio = float("nan")
         if args.runs:
-            # The same scene, its texture switched to bilinear: a second
-            # scene alive would join the emitter calls of this one's kernel.
-            ewa_ms = _median_ms(scene, args.runs)
-            tex.filter_type = "bilinear"
-            ratio = ewa_ms / _median_ms(scene, args.runs)
-            tex.filter_type = "ewa"
+            ratio = _time_ratio(scene, tex, args.runs)
         rows.append((r, m, rec, e, a, rmse, count, ratio))
         print(f"radius={r:g} max_minor_texels={m:g} reconstruction={rec:g} "
               f"max_eccentricity={e:g} alpha={a:g}: RMSE {rmse:.5f}, texels {count:.1f}, "
               f"time x bilinear {ratio:.2f}", flush=True)
     rows.sort(key=lambda t: t[5])
     lines = [f"# Footprint parameter sweep on `{args.scene}` (1 spp, pixel centres, box reference)",
-             "", "`python scripts/tune_defaults.py --scene " + args.scene + "`", "",
+             "", "`python scripts/tune_defaults.py " + " ".join(
+                 f"--{k} {v}" for k, v in vars(args).items() if k != "out") + "`", "",
              "| radius | max_minor_texels | reconstruction | max_eccentricity | alpha | RMSE "
              "| texels/lookup | render time × bilinear |", "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r:g} | {m:g} | {rec:g} | {e:g} | {a:g} | {x:.5f} | {c:.1f} | {t:.2f} |"
               for r, m, rec, e, a, x, c, t in rows]
+    timed = [row for row in rows if row[7] == row[7]]  # not NaN
+    if timed:
+        fastest = min(timed, key=lambda row: row[7])
+        lines += ["", f"Fastest row: {fastest[7]:.2f}x bilinear (radius {fastest[0]:g}, "
+                  f"max_minor_texels {fastest[1]:g}, reconstruction {fastest[2]:g}, "
+                  f"max_eccentricity {fastest[3]:g}: {fastest[6]:.1f} texels/lookup, "
+                  f"RMSE {fastest[5]:.5f})."]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
         Path(args.out).write_text(text)
 
 
-def _median_ms(scene, runs):
-    """Median wall time (ms) of a 1-spp render, after a warm-up render."""
+def _time_ratio(scene, tex, runs):
+    """Median over ``runs`` pairs of 1-spp renders of (time with ``tex`` as
+    EWA) / (time with it bilinear), after a warm-up pair. The same scene,
+    its texture switched (every render traces anew, so switching is free): a
+    second scene alive would join the emitter calls of this one's kernel."""
     import statistics
     import time
     import drjit as dr
     import mitsuba as mi
-    dr.eval(mi.render(scene, spp=1))
-    times = []
-    for seed in range(runs):
+
+    def timed(filter_type, seed):
+        tex.filter_type = filter_type
         dr.sync_thread()
         t0 = time.perf_counter()
         dr.eval(mi.render(scene, spp=1, seed=seed))
         dr.sync_thread()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+        return time.perf_counter() - t0
+
+    ratios = []
+    for seed in range(runs + 1):
+        r = timed("ewa", seed) / timed("bilinear", seed)
+        if seed:
+            ratios.append(r)
+    tex.filter_type = "ewa"
+    return statistics.median(ratios)
 
 
 def _mean_texels(scene, tex):
