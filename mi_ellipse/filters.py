@@ -293,8 +293,8 @@ class Lookups:
 
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
-        centres lie inside the (clamped) ellipse ``e``, visiting per-row spans
-        only. Returns (reference texel, weighted sum of differences to it,
+        centres lie inside the (clamped) ellipse ``e``, visiting only its
+        spans (the runs of such texels along a row or a column). Returns (reference texel, weighted sum of differences to it,
         weight sum, texels visited)."""
         table = self.level_table(lvl)
         width, height, offset, inv_w, inv_h = table

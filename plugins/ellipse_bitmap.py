@@ -172,8 +172,10 @@ def _define_class():
         The EWA lookup maps the footprint circle through the screen->texture
         Jacobian ``[duv_dx duv_dy]`` to an ellipse, clamps its eccentricity,
         picks the level from the minor radius and averages every texel whose
-        centre is inside the ellipse, visiting per-row spans only. The work per
-        lookup is bounded: at most about
+        centre is inside the ellipse, visiting only the spans of texels inside
+        it, along rows or columns, whichever the ellipse is longer in (a thin
+        ellipse near the horizon is a few long spans, not many short ones).
+        The work per lookup is bounded: at most about
         pi (2 m + sqrt(rec) + 1) (2 e m + sqrt(rec) + 1) texels per level for
         ``max_minor_texels`` m and ``max_eccentricity`` e, two levels blended.
 

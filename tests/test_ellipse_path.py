@@ -231,6 +231,29 @@ def test04_same_samples_as_path_without_footprints(llvm):
         assert np.mean(rel > 1e-3) < 0.01
 
 
+@pytest.mark.parametrize("hide", [False, True])
+def test04b_one_vertex_path_equals_path(llvm, hide):
+    """max_depth = 1 is traced without a loop (ellipse_path's own branch):
+    the same image as `path`'s at equal seeds, with and without traced
+    differentials (8 spp: not square, so jittered as `path` samples)."""
+    a = _render(_cornell({"type": "path", "max_depth": 1, "hide_emitters": hide}), spp=8, seed=3)
+    assert (a.max() > 0) != hide  # the light is seen only when not hidden
+    for mode in ("auto", "on"):
+        b = _render(_cornell({"type": "ellipse_path", "max_depth": 1, "hide_emitters": hide,
+                              "differentials": mode}), spp=8, seed=3)
+        np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)
+
+
+def test04c_one_vertex_path_scalar(scalar):
+    """The same in scalar_rgb (Python control flow per sample), through
+    Mitsuba's render loop (its own sample positions differ from those of
+    ellipse_path's differential loop in scalar variants)."""
+    a = _render(_cornell({"type": "path", "max_depth": 1}, extra=False), spp=2, seed=1)
+    b = _render(_cornell({"type": "ellipse_path", "max_depth": 1}, extra=False), spp=2, seed=1)
+    assert a.max() > 0
+    np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)
+
+
 # ------------------------------------------------ partials at primary hits
 @pytest.mark.parametrize("spp,exponent", [(1, 0.0), (4, 0.0), (4, 0.5)])
 def test05_primary_partials_equal_compute_uv_partials(llvm, spp, exponent):

@@ -249,3 +249,52 @@ def test10_loop_work_is_bounded(variant_llvm_ad_rgb):
     bound = 2 * np.pi * (2 * m + np.sqrt(rec) + 1) * (2 * e * m + np.sqrt(rec) + 1)
     assert count.max() <= bound, (count.max(), bound)
     assert np.all(np.isfinite(evaluate(tex, uv, jac)))
+
+
+def test11_exp2_of_the_weights(variants_rgb):
+    """The weights' exp2 (a short polynomial, not dr.exp2) against numpy:
+    relative error <= 2e-7 on [-126, 0], and 2^-126 below (never 0, NaN or
+    a denormal, whatever alpha does to q)."""
+    from mi_ellipse.filters import exp2_nonpositive
+
+    x = np.concatenate([-np.geomspace(1e-7, 126, 20001), [0.0, -126.0, -127.5, -1e4, -1e30]])
+    x = x.astype(np.float32)
+    if dr.is_jit_v(mi.Float):
+        got = np.array(exp2_nonpositive(mi.Float(x)), np.float64)
+    else:
+        got = np.array([exp2_nonpositive(float(v)) for v in x], np.float64)
+    want = np.exp2(np.maximum(x.astype(np.float64), -126.0))
+    rel = np.abs(got / want - 1)
+    assert rel.max() <= 2e-7, (rel.max(), x[np.argmax(rel)])
+    assert np.all(got[x < -126] == 2.0 ** -126)
+
+
+@pytest.mark.parametrize("wrap_mode", ["repeat", "mirror", "clamp"])
+def test12_spans_along_rows_and_columns_agree(variant_llvm_ad_rgb, wrap_mode):
+    """Ellipses longer in x are visited in rows, longer in y in columns: the
+    same brute-force oracle holds for both, and a texture transposed with
+    its footprints gives the transposed result."""
+    rng = np.random.default_rng(11)
+    data = rng.random((H, W, 3)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "radius": 0.5,
+                        "wrap_mode": wrap_mode, "max_eccentricity": 1e3,
+                        "max_minor_texels": 1e3})
+    tex_t = mi.load_dict({"type": "ellipse_bitmap", "radius": 0.5, "wrap_mode": wrap_mode,
+                          "data": mi.TensorXf(np.ascontiguousarray(data.transpose(1, 0, 2))),
+                          "max_eccentricity": 1e3, "max_minor_texels": 1e3})
+    n = 200
+    uv = rng.uniform(-0.5, 1.5, (n, 2))
+    # Thin ellipses, half longer in x, half in y (major 12, minor 1.5 texels).
+    ang = np.where(np.arange(n) % 2 == 0, 0.3, np.pi / 2 - 0.3) + rng.normal(0, 0.2, n)
+    jac = []
+    for a in ang:
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        M = R @ np.diag([12.0, 1.5]) / 0.5
+        jac.append([M[0, 0] / W, M[1, 0] / H, M[0, 1] / W, M[1, 1] / H])
+    jac = np.array(jac)
+    got = evaluate(tex, uv, jac)
+    want = np.array([brute_force(data, u, j, wrap_mode, radius=0.5) for u, j in zip(uv, jac)])
+    assert np.abs(got - want).max() <= 1e-4
+    # Transposed: swap u/v and the Jacobian's rows (x and y trade places).
+    got_t = evaluate(tex_t, uv[:, ::-1], jac[:, [1, 0, 3, 2]])
+    assert np.abs(got_t - got).max() <= 1e-5
