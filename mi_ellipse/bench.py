@@ -255,14 +255,15 @@ def root_message(e: BaseException) -> str:
 def unload(mi_scene) -> None:
     """Break reference cycles that would keep ``mi_scene`` alive after ``del``.
 
-    ellipse_path caches ``(scene, footprint textures)`` in ``_gate``: the
+    ellipse_path caches ``(shapes, footprint textures)`` in ``_held.gate``: the
     integrator, owned by the scene, holds the scene, a cycle through C++
     reference counts that Python's collector cannot see. Every leaked scene's
     emitter stays in the emitter dispatch: after 30 leaked plane scenes a
     1-spp render of another scene took 155 ms instead of 7 ms. (No-op once
     the integrator no longer holds its scene.)
     """
-    gate = getattr(mi_scene.integrator(), "_gate", None)
+    held = getattr(mi_scene.integrator(), "_held", None)
+    gate = getattr(held, "gate", None)
     if isinstance(gate, dict):
         gate.clear()
 

@@ -99,6 +99,21 @@ def footprint(duv_dx, duv_dy, to_uv, width: float, height: float, radius) -> Ell
                    e.huge | part_inf)
 
 
+def known_zero(*vectors) -> bool:
+    """Whether every component of ``vectors`` is zero and known to be before
+    any kernel runs: a literal 0 in JIT variants (``dr.zeros``, as Mitsuba's
+    emitters leave the partials of the interactions they sample), the value
+    0 in scalar variants."""
+    for v in vectors:
+        for c in (v.x, v.y):
+            if dr.is_jit_v(c):
+                if c.state != dr.VarState.Literal or c[0] != 0:
+                    return False
+            elif c != 0:
+                return False
+    return True
+
+
 def with_stand_in(e: Ellipse) -> Ellipse:
     """``e`` with a unit circle where it is undefined or infinite (these take
     the documented branches), so that no NaN reaches a level or an index

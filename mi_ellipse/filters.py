@@ -368,7 +368,7 @@ class Lookups:
         # not dominate all uses").
         ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
-        def body(s, s_end, t, acc, wsum, count):
+        def body(s, s_end, t, acc, wsum, *count):
             # _UNROLL texels of the span per iteration: the per-iteration
             # work (line wrap, next span's ends, loop test) is shared by them,
             # at the price of (_UNROLL - 1) / 2 masked slots per span.
@@ -388,8 +388,8 @@ class Lookups:
                 texel = self.gather_index(line + mi.UInt32(sw) * stride_s, inside)
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
-                if self.count_texels:  # only for footprint_info (AOVs, tests)
-                    count = count + dr.select(inside, 1, 0)
+                if count:  # only for footprint_info (AOVs, tests)
+                    count = (count[0] + dr.select(inside, 1, 0),)
             # Advance along the span, or to the next line's span.
             s = s + float(_UNROLL)
             next_line = s > s_end
@@ -397,14 +397,19 @@ class Lookups:
             s0, s1 = span(t)
             s = dr.select(next_line, s0, s)
             s_end = dr.select(next_line, s1, s_end)
-            return s, s_end, t, acc, wsum, count
+            return (s, s_end, t, acc, wsum) + count
 
+        # The texel count is loop state only when it is wanted: an unchanged
+        # state variable makes Dr.Jit trace the loop body a second time (to
+        # drop it), which doubled the Python cost of every EWA lookup.
+        counting = (mi.UInt32(0),) if self.count_texels else ()
         state = dr.while_loop(
-            state=(s_start, s_end, t_start, self.zero(), mi.Float(0.0), mi.UInt32(0)),
-            cond=lambda s, s_end, t, acc, wsum, count: active & (t <= t_end),
-            body=body, labels=("s", "s_end", "t", "acc", "wsum", "count"),
+            state=(s_start, s_end, t_start, self.zero(), mi.Float(0.0)) + counting,
+            cond=lambda s, s_end, t, *rest: active & (t <= t_end),
+            body=body, labels=("s", "s_end", "t", "acc", "wsum", "count")[:5 + len(counting)],
             label="ewa_texels", max_iterations=_SUM_LOOP)
-        _, _, _, acc, wsum, count = state
+        acc, wsum = state[3], state[4]
+        count = state[5] if self.count_texels else 0
         return ref, acc, wsum, count
 
     def coarsest(self, active):

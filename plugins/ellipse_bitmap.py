@@ -10,7 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_ellipse.ellipse import footprint, logical_not, with_stand_in
+from mi_ellipse.ellipse import footprint, known_zero, logical_not, with_stand_in
 from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
@@ -341,7 +341,10 @@ def _define_class():
             e, level, count = None, 0.0, 4
             if ft == "nearest":
                 value, count = lk.nearest(uv, good), 1
-            elif ft == "bilinear":
+            elif ft == "bilinear" or known_zero(si.duv_dx, si.duv_dy):
+                # (A Jacobian known to be zero, as for an emitter sampled in
+                # next-event estimation, gives the documented bilinear lookup:
+                # the filter is then not even traced.)
                 value = lk.bilinear(uv, good)
             else:
                 e_raw = footprint(duv_dx, duv_dy, self._to_uv, float(self.pyramid.width),

@@ -69,6 +69,15 @@ def _scene_graph(root):
     return parents
 
 
+class _Held:
+    """Objects out of sight of Dr.Jit's loop-state traversal: a plain Python
+    object is passed through a symbolic loop as it is, where a dict or a
+    Mitsuba object would be traversed for JIT arrays."""
+
+    def __init__(self, **objects):
+        self.__dict__.update(objects)
+
+
 def footprint_textures(scene):
     """The textures reachable from a shape's BSDF or emitter that need a pixel
     footprint (attribute ``needs_footprint``), each with the shapes using it.
@@ -349,9 +358,13 @@ def _define_class():
             self.spp_exponent = _number(props, "spp_exponent", DEFAULT_SPP_EXPONENT, 0.0, 1.0)
             self.rough = choice(props, "rough", "glossy", ROUGH_MODES, "ellipse_path")
             self.footprint_aovs = bool(props.get("footprint_aovs", False))
-            self._axis = None      # camera axis of the sensor being rendered
-            self._near_clip = 0.0  # ... and its near-clip distance
-            self._gate = {}        # scene id -> (its shapes, footprint textures)
+            self._near_clip = 0.0  # near-clip distance of the sensor being rendered
+            # Held, since the integrator (``self``) is state of the path loop:
+            # Dr.Jit traverses it, and its unchanged arrays (the camera axis,
+            # the cached textures' buffers) made it trace the body twice.
+            self._held = _Held(
+                axis=None,  # camera axis of the sensor being rendered
+                gate={})    # scene id -> (its shapes, footprint textures)
 
         # ------------------------------------------------------------ set-up
         def aov_names(self):
@@ -365,11 +378,11 @@ def _define_class():
             # C++ that keeps every loaded scene, and its emitters in every
             # emitter dispatch, alive. Shapes don't own their scene.
             shapes = tuple(scene.shapes())
-            entry = self._gate.get(id(scene))
+            entry = self._held.gate.get(id(scene))
             if (entry is None or len(entry[0]) != len(shapes)
                     or any(a is not b for a, b in zip(entry[0], shapes))):
                 entry = (shapes, footprint_textures(scene))
-                self._gate = {id(scene): entry}  # only the last scene's
+                self._held.gate = {id(scene): entry}  # only the last scene's
             return entry[1]
 
         def _aov_pairs(self, scene):
@@ -519,10 +532,10 @@ def _define_class():
             """Remember the optical axis: the image plane of a projective
             camera is perpendicular to it, which makes its offset rays exact."""
             if isinstance(sensor, mi.ProjectiveCamera):
-                self._axis = dr.normalize(sensor.world_transform() @ mi.Vector3f(0, 0, 1))
+                self._held.axis = dr.normalize(sensor.world_transform() @ mi.Vector3f(0, 0, 1))
                 self._near_clip = float(sensor.near_clip())
             else:
-                self._axis = None
+                self._held.axis = None
                 self._near_clip = 0.0
 
         # ------------------------------------------------------------ sample
@@ -531,7 +544,7 @@ def _define_class():
             by 1/diff_scale, directions parametrised on the image plane
             (axis . D = 1): for projective cameras D(x) is then linear in the
             pixel position, so offset rays are the exact camera rays."""
-            axis = self._axis if self._axis is not None else mi.Vector3f(ray.d)
+            axis = self._held.axis if self._held.axis is not None else mi.Vector3f(ray.d)
             d_x = dr.fma(ray.d_x - ray.d, diff_scale, ray.d)
             d_y = dr.fma(ray.d_y - ray.d, diff_scale, ray.d)
             k = dr.rcp(dr.dot(axis, ray.d))
@@ -555,7 +568,7 @@ def _define_class():
             The camera axis is that of the sensor last rendered (or the
             scene's first sensor)."""
             diff = self.traces_differentials(scene) and bool(ray.has_differentials)
-            if diff and self._axis is None and len(scene.sensors()) > 0:
+            if diff and self._held.axis is None and len(scene.sensors()) > 0:
                 self._set_camera(scene.sensors()[0])
             scale = math.sqrt(sampler.sample_count())
             return self._sample(scene, sampler, ray, mi.Bool(active),
@@ -584,7 +597,7 @@ def _define_class():
                 tex_x, tex_y = duv_x, duv_y
             if cam is not None:
                 # pbrt-v4: as if the camera saw the point directly.
-                cam_x, cam_y = _camera_partials(si, *cam, self._axis)
+                cam_x, cam_y = _camera_partials(si, *cam, self._held.axis)
                 tex_x = dr.select(fp.ok, tex_x, cam_x)
                 tex_y = dr.select(fp.ok, tex_y, cam_y)
                 if self.rough == "glossy":
@@ -688,8 +701,11 @@ def _define_class():
                 else:
                     valid_ray |= active & si.is_valid()
             else:
-                # (aov_pairs holds textures: as loop state Dr.Jit would traverse
-                # their texel buffers)
+                # Objects the loop only reads stay out of its state: as state,
+                # Dr.Jit would traverse them (aov_pairs' texel buffers, every
+                # array of the scene), find them unchanged, and trace the
+                # whole body a second time to drop them.
+                held = _Held(scene=scene)
                 while dr.hint(active, max_iterations=self.max_depth, label="ellipse_path",
                               exclude=[aov_pairs]):
                     si = pi.compute_surface_interaction(ray, ray_flags)
@@ -706,10 +722,10 @@ def _define_class():
 
                     # ---------------------- Direct emission ----------------------
                     # (In scalar variants only if an emitter was hit: no null calls.)
-                    if dr.hint(jit or si.emitter(scene) is not None, mode="scalar"):
-                        ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
+                    if dr.hint(jit or si.emitter(held.scene) is not None, mode="scalar"):
+                        ds = mi.DirectionSample3f(held.scene, si=si, ref=prev_si)
                         # (select: scalar variants ignore the mask)
-                        em_pdf = dr.select(prev_bsdf_delta, 0.0, scene.pdf_emitter_direction(
+                        em_pdf = dr.select(prev_bsdf_delta, 0.0, held.scene.pdf_emitter_direction(
                             prev_si, ds, _not(prev_bsdf_delta)))
                         mis_bsdf = _mis_weight(prev_bsdf_pdf, em_pdf)
                         em_val = ds.emitter.eval(si, prev_bsdf_pdf > 0.0)
@@ -728,7 +744,7 @@ def _define_class():
 
                         # ---------------------- Emitter sampling ----------------------
                         active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                        ds, em_weight = scene.sample_emitter_direction(
+                        ds, em_weight = held.scene.sample_emitter_direction(
                             si, sampler.next_2d(), True, active_em)
                         active_em &= ds.pdf != 0.0
                         wo = si.to_local(ds.d)
@@ -796,7 +812,7 @@ def _define_class():
                                                throughput)
                         active = active_next & (_not(rr_active) | rr_continue) & (throughput_max != 0.0)
 
-                        pi = scene.ray_intersect_preliminary(ray, coherent=False, active=active)
+                        pi = held.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
 
                     else:
                         if dr.hint(jit, mode="scalar"):

@@ -298,3 +298,36 @@ def test12_spans_along_rows_and_columns_agree(variant_llvm_ad_rgb, wrap_mode):
     # Transposed: swap u/v and the Jacobian's rows (x and y trade places).
     got_t = evaluate(tex_t, uv[:, ::-1], jac[:, [1, 0, 3, 2]])
     assert np.abs(got_t - got).max() <= 1e-5
+
+
+@pytest.mark.parametrize("filter_type", ["ewa", "trilinear", "anisotropic"])
+def test13_known_zero_jacobian_skips_the_filter(variant_llvm_ad_rgb, filter_type, monkeypatch):
+    """A Jacobian traced as the literal zero (Mitsuba's emitters sample
+    interactions without partials) is the documented bilinear lookup, and
+    the filter is not traced at all; computed zeros give the same value."""
+    from mi_ellipse import filters
+
+    rng = np.random.default_rng(13)
+    data = rng.random((H, W, 3)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data),
+                        "filter_type": filter_type})
+    bil = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data),
+                        "filter_type": "bilinear"})
+    uv = rng.uniform(-1, 2, (64, 2)).astype(np.float32)
+    si = dr.zeros(mi.SurfaceInteraction3f, 64)
+    si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
+    traced = []
+    for name in ("ewa", "trilinear", "anisotropic"):
+        original = getattr(filters.Lookups, name)
+        monkeypatch.setattr(filters.Lookups, name,
+                            lambda self, *a, _f=original, _n=name: traced.append(_n) or _f(self, *a))
+    literal = np.array(tex.eval(si))
+    assert traced == []
+    np.testing.assert_array_equal(literal, np.array(bil.eval(si)))
+    # The same footprint as evaluated (not literal) zeros: the filter runs
+    # and takes its own zero-Jacobian branch, with the same result.
+    si.duv_dx = mi.Vector2f(dr.opaque(mi.Float, 0.0, 64))
+    si.duv_dy = mi.Vector2f(si.duv_dx)
+    computed = np.array(tex.eval(si))
+    assert traced != []
+    np.testing.assert_allclose(computed, literal, atol=1e-6)
