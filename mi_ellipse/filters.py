@@ -412,6 +412,32 @@ class Lookups:
         count = state[5] if self.count_texels else 0
         return ref, acc, wsum, count
 
+    def footprint_filter(self, filter_type, uv, e, params, active):
+        """``ewa``, ``trilinear`` or ``anisotropic`` at ``uv`` for the
+        footprint ``e`` (with stand-ins, see ``with_stand_in``), with the
+        degenerate cases of ellipse_bitmap's docstring: an undefined
+        footprint (NaN or zero Jacobian) is the bilinear lookup, an infinite
+        one the texture's mean (a NaN level or tap count would gather
+        anywhere); EWA also magnifies footprints below a texel.
+
+        Returns (value, level, texels touched)."""
+        if filter_type == "ewa":
+            return self.ewa(uv, e, params, active)
+        fine = active & e.valid
+        undefined = active & _not(e.valid) & _not(e.huge)
+        huge = active & e.huge
+        level = 0.0
+        if filter_type == "trilinear":
+            level = dr.select(fine, self.level_of_major(e), 0.0)
+            value, count = self.trilinear(uv, level, fine), 8
+        else:
+            value, taps = self.anisotropic(uv, e, params[1], fine)
+            count = dr.select(fine, 8 * taps, 4)
+        value = self.branch(undefined, lambda uv, v: self.bilinear(uv, True), lambda uv, v: v,
+                            (uv, value))
+        value = dr.select(huge, self.coarsest(huge), value)
+        return value, level, count
+
     def coarsest(self, active):
         """The single texel of the 1x1 top level: the texture's mean."""
         return self.gather(mi.Float(0.0), mi.Float(0.0), 1.0, self.offsets[-1], active)

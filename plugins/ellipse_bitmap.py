@@ -350,23 +350,7 @@ def _define_class():
                 e_raw = footprint(duv_dx, duv_dy, self._to_uv, float(self.pyramid.width),
                                   float(self.pyramid.height), self._params[0])
                 e = with_stand_in(e_raw)
-                if ft == "ewa":
-                    value, level, count = lk.ewa(uv, e, self._params, good)
-                else:
-                    # The degenerate cases of the docstring, as in ewa: an
-                    # undefined footprint is bilinear, an infinite one the
-                    # mean (a NaN level or tap count would gather anywhere).
-                    fine = good & e.valid
-                    undefined = good & logical_not(e.valid) & logical_not(e.huge)
-                    huge = good & e.huge
-                    if ft == "trilinear":
-                        level = dr.select(fine, lk.level_of_major(e), 0.0)
-                        value, count = lk.trilinear(uv, level, fine), 8
-                    else:
-                        value, taps = lk.anisotropic(uv, e, self._params[1], fine)
-                        count = dr.select(fine, 8 * taps, 4)
-                    value = dr.select(undefined, lk.bilinear(uv, undefined), value)
-                    value = dr.select(huge, lk.coarsest(huge), value)
+                value, level, count = lk.footprint_filter(ft, uv, e, self._params, good)
                 e = e_raw  # footprint_info reports the footprint as given
             value = dr.select(bad, lk.coarsest(bad), value)
             return value, e, level, count
