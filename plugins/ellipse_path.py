@@ -735,11 +735,8 @@ def _define_class():
                     active_next = (depth + 1 < self.max_depth) & si.is_valid()
 
                     # Scalar variants stop here at the end of a path (JIT variants
-                    # run the rest masked, as `path` does). With max_depth = 1 no
-                    # path continues: nothing below is traced at all (it would
-                    # only add masked emitter sampling and texture lookups to the
-                    # kernel; tracing them cost ~3 ms per render on plane.xml).
-                    if self.max_depth != 1 and dr.hint(jit or active_next, mode="scalar"):
+                    # run the rest masked, as `path` does).
+                    if dr.hint(jit or active_next, mode="scalar"):
                         bsdf = si.bsdf(ray)
 
                         # ---------------------- Emitter sampling ----------------------
@@ -815,14 +812,8 @@ def _define_class():
                         pi = held.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
 
                     else:
-                        if dr.hint(jit, mode="scalar"):
-                            # max_depth = 1: as the branch above would, minus what
-                            # only a continuing path needs.
-                            valid_ray |= (active & si.is_valid() & _not(mi.has_flag(
-                                si.bsdf(ray).flags(), mi.BSDFFlags.Null)))
-                        else:
-                            valid_ray |= active & si.is_valid()
-                        active = active & False  # stays a JIT mask in JIT variants
+                        valid_ray |= active & si.is_valid()
+                        active = False
 
             return dr.select(valid_ray, result, 0.0), valid_ray, aov
 
