@@ -40,9 +40,15 @@ _FAR_TEXELS = float(2 ** 22)
 # EWA lane). Forward mode needs no hint.
 _SUM_LOOP = -1
 
+# Largest alpha for which EWA's weights along a span come from a product
+# recurrence instead of an exp2 each (see ewa_level): up to it no factor of
+# the recurrence leaves exp2_clamped's range for texels inside an ellipse.
+_RECURRENCE_MAX_ALPHA = 20.0
+
 # Texels of a span handled per loop iteration in EWA (measured with
-# mi_ellipse.bench_filter, AVX-512, spans along the ellipse's longer extent:
-# 2, 3, 4, 6 gave 90, 77, 72, 77 ms per 10^6 plane lookups).
+# mi_ellipse.bench_filter's plane lookups on AVX-512: 2, 3, 4, 6 gave 90, 77,
+# 72, 77 ms per 10^6 with an exp2 per texel; with the weight recurrence and
+# consecutive indices 4, 5, 6, 8 gave 61, 60, 63, 65 ms).
 _UNROLL = 4
 _LOG2_E = 1.0 / math.log(2.0)
 
@@ -54,12 +60,12 @@ _EXP2_POLY = (1.0, 0.6931529641151428, 0.24015454947948456, 0.05582358315587044,
               0.008992594666779041, 0.0018762343097478151)
 
 
-def exp2_nonpositive(x):
-    """2^x for x <= 0 (relative error <= 1.4e-7); below -126 it is 2^-126
-    (a float32 exponent can hold no less), never 0 or a denormal."""
+def exp2_clamped(x):
+    """2^x for x in [-126, 126] (relative error <= 1.4e-7), x clamped to that
+    range (a float32 exponent holds no more): never 0, inf or a denormal."""
     if not _is_jit():
-        return 2.0 ** max(x, -126.0)
-    x = dr.maximum(x, -126.0)
+        return 2.0 ** min(max(x, -126.0), 126.0)
+    x = dr.clip(x, -126.0, 126.0)
     xi = dr.floor(x)
     f = x - xi
     p = _EXP2_POLY[-1]
@@ -85,6 +91,7 @@ class Lookups:
         self.zero = zero              # () -> zero of the decoded type
         self.count_texels = False     # count EWA's texel visits (footprint_info)
         self.always_hits = False      # every ellipse holds a texel centre (see ewa)
+        self.alpha = 2.0              # the alpha the lookups will get (picks the weights' code)
         self.channels = pyramid.channels
         self.level_count = pyramid.level_count
         self.w0, self.h0 = pyramid.sizes[0]
@@ -368,6 +375,38 @@ class Lookups:
         # not dominate all uses").
         ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
+        # Along a span the scaled q is a quadratic in s, so the Gaussian of
+        # the next texel is this one's times 2^(D + (2k - 1) qa), D = 2 qa ds
+        # + qb dt: one exp2 per iteration for D, loop-invariant factors for
+        # the rest, instead of an exp2 per texel. The products stay in range
+        # between texels inside the ellipse for alpha up to
+        # _RECURRENCE_MAX_ALPHA (slots past the span end are masked anyway).
+        recurrence = self.alpha <= _RECURRENCE_MAX_ALPHA
+        if recurrence:
+            steps = [None] + [exp2_clamped(qa * float(2 * k - 1)) for k in range(1, _UNROLL)]
+
+        # Texel indices of an iteration's slots: consecutive texels of the
+        # level, except where the span wraps around (or is clamped at) the
+        # level's edge. That rare case is a symbolic branch, which a SIMD
+        # packet with no such lane skips: the common one costs an add per
+        # slot instead of a wrap, a conversion and a multiply. (Mirror runs
+        # backwards in odd periods: always the general case.)
+        last = float(_UNROLL - 1)
+        if self.wrap_mode != "mirror":
+            offsets = [None] + [stride_s * k for k in range(1, _UNROLL)]
+
+        def slot_indices(s, sw, line):
+            """(indices of the _UNROLL slots from s on) in general."""
+            out = [line + mi.UInt32(sw) * stride_s]
+            for k in range(1, _UNROLL):
+                sw = self.step_wrapped(sw, s + float(k), ns, inv_ns)
+                out.append(line + mi.UInt32(sw) * stride_s)
+            return tuple(out)
+
+        def consecutive_indices(s, sw, line):
+            first = line + mi.UInt32(sw) * stride_s
+            return (first,) + tuple(first + offsets[k] for k in range(1, _UNROLL))
+
         def body(s, s_end, t, acc, wsum, *count):
             # _UNROLL texels of the span per iteration: the per-iteration
             # work (line wrap, next span's ends, loop test) is shared by them,
@@ -376,16 +415,28 @@ class Lookups:
             q_line, qb_line = qc * dt * dt, qb * dt
             line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
             sw = self.wrap(s, ns, inv_ns)
+            if self.wrap_mode == "mirror":
+                indices = slot_indices(s, sw, line)
+            else:
+                edge = (s < 0.0) | (s + last >= ns) if self.wrap_mode == "clamp" \
+                    else sw + last >= ns
+                indices = self.branch(edge, slot_indices, consecutive_indices, (s, sw, line))
+            if recurrence:
+                ds = s - cs
+                gauss = exp2_clamped(dr.fma(dr.fma(qa, ds, qb_line), ds, q_line))
+                ratio = exp2_clamped(dr.fma(qa, ds + ds, qb_line))
             for k in range(_UNROLL):
                 sk = s + float(k)
-                if k:
-                    sw = self.step_wrapped(sw, sk, ns, inv_ns)
-                ds = sk - cs
-                q = dr.fma(dr.fma(qa, ds, qb_line), ds, q_line)
+                if recurrence:
+                    if k:
+                        gauss = gauss * (ratio * steps[k])
+                else:
+                    ds = sk - cs
+                    gauss = exp2_clamped(dr.fma(dr.fma(qa, ds, qb_line), ds, q_line))
                 # Past the rim (q >= 1) the weight is <= 0: cut to 0.
                 inside = sk <= s_end
-                w = dr.select(inside, dr.maximum(exp2_nonpositive(q) - w_edge, 0.0), 0.0)
-                texel = self.gather_index(line + mi.UInt32(sw) * stride_s, inside)
+                w = dr.select(inside, dr.maximum(gauss - w_edge, 0.0), 0.0)
+                texel = self.gather_index(indices[k], inside)
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
                 if count:  # only for footprint_info (AOVs, tests)

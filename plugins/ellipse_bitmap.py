@@ -296,6 +296,7 @@ def _define_class():
             self.lookups = Lookups(self.pyramid, self.wrap_mode, None, None)
             # reconstruction > 1/2 texel^2: no EWA ellipse can miss every texel centre.
             self.lookups.always_hits = self.settings["reconstruction"] > 0.5
+            self.lookups.alpha = self.settings["alpha"]
             # Tunables as opaque JIT values: changing them does not recompile.
             s = self.settings
             if dr.is_jit_v(mi.Float):

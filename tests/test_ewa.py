@@ -253,20 +253,21 @@ def test10_loop_work_is_bounded(variant_llvm_ad_rgb):
 
 def test11_exp2_of_the_weights(variants_rgb):
     """The weights' exp2 (a short polynomial, not dr.exp2) against numpy:
-    relative error <= 2e-7 on [-126, 0], and 2^-126 below (never 0, NaN or
-    a denormal, whatever alpha does to q)."""
-    from mi_ellipse.filters import exp2_nonpositive
+    relative error <= 2e-7 on [-126, 126], and clamped to 2^-126 / 2^126
+    outside (never 0, inf, NaN or a denormal, whatever alpha does to q)."""
+    from mi_ellipse.filters import exp2_clamped
 
-    x = np.concatenate([-np.geomspace(1e-7, 126, 20001), [0.0, -126.0, -127.5, -1e4, -1e30]])
+    ramp = np.geomspace(1e-7, 126, 10001)
+    x = np.concatenate([-ramp, ramp, [0.0, -126.0, 126.0, -127.5, 127.5, -1e4, 1e4, -1e30, 1e30]])
     x = x.astype(np.float32)
     if dr.is_jit_v(mi.Float):
-        got = np.array(exp2_nonpositive(mi.Float(x)), np.float64)
+        got = np.array(exp2_clamped(mi.Float(x)), np.float64)
     else:
-        got = np.array([exp2_nonpositive(float(v)) for v in x], np.float64)
-    want = np.exp2(np.maximum(x.astype(np.float64), -126.0))
+        got = np.array([exp2_clamped(float(v)) for v in x], np.float64)
+    want = np.exp2(np.clip(x.astype(np.float64), -126.0, 126.0))
     rel = np.abs(got / want - 1)
     assert rel.max() <= 2e-7, (rel.max(), x[np.argmax(rel)])
-    assert np.all(got[x < -126] == 2.0 ** -126)
+    assert np.all(got[x < -126] == 2.0 ** -126) and np.all(got[x > 126] == 2.0 ** 126)
 
 
 @pytest.mark.parametrize("wrap_mode", ["repeat", "mirror", "clamp"])
