@@ -385,26 +385,26 @@ class Lookups:
         if recurrence:
             steps = [None] + [exp2_clamped(qa * float(2 * k - 1)) for k in range(1, _UNROLL)]
 
-        # Texel indices of an iteration's slots: consecutive texels of the
-        # level, except where the span wraps around (or is clamped at) the
-        # level's edge. That rare case is a symbolic branch, which a SIMD
-        # packet with no such lane skips: the common one costs an add per
-        # slot instead of a wrap, a conversion and a multiply. (Mirror runs
-        # backwards in odd periods: always the general case.)
+        # Texel indices of an iteration's slots. Inside the level (the common
+        # case) they are consecutive texels of the line; a span that runs
+        # over the level's edge wraps (repeat, mirror) or is clamped per
+        # slot. The edge case is a symbolic branch, which a SIMD packet with
+        # no such lane skips: inside, a slot costs an add instead of a wrap,
+        # a conversion and a multiply, and the line no wrap at all.
         last = float(_UNROLL - 1)
-        if self.wrap_mode != "mirror":
-            offsets = [None] + [stride_s * k for k in range(1, _UNROLL)]
+        offsets = [None] + [stride_s * k for k in range(1, _UNROLL)]
 
-        def slot_indices(s, sw, line):
-            """(indices of the _UNROLL slots from s on) in general."""
+        def edge_indices(s, t):
+            line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
+            sw = self.wrap(s, ns, inv_ns)
             out = [line + mi.UInt32(sw) * stride_s]
             for k in range(1, _UNROLL):
                 sw = self.step_wrapped(sw, s + float(k), ns, inv_ns)
                 out.append(line + mi.UInt32(sw) * stride_s)
             return tuple(out)
 
-        def consecutive_indices(s, sw, line):
-            first = line + mi.UInt32(sw) * stride_s
+        def inner_indices(s, t):
+            first = offset + mi.UInt32(t) * stride_t + mi.UInt32(s) * stride_s
             return (first,) + tuple(first + offsets[k] for k in range(1, _UNROLL))
 
         def body(s, s_end, t, acc, wsum, *count):
@@ -413,14 +413,9 @@ class Lookups:
             # at the price of (_UNROLL - 1) / 2 masked slots per span.
             dt = t - ct
             q_line, qb_line = qc * dt * dt, qb * dt
-            line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
-            sw = self.wrap(s, ns, inv_ns)
-            if self.wrap_mode == "mirror":
-                indices = slot_indices(s, sw, line)
-            else:
-                edge = (s < 0.0) | (s + last >= ns) if self.wrap_mode == "clamp" \
-                    else sw + last >= ns
-                indices = self.branch(edge, slot_indices, consecutive_indices, (s, sw, line))
+            # (In [0, n) every wrap mode is the identity.)
+            edge = (t < 0.0) | (t >= nt) | (s < 0.0) | (s + last >= ns)
+            indices = self.branch(edge, edge_indices, inner_indices, (s, t))
             if recurrence:
                 ds = s - cs
                 gauss = exp2_clamped(dr.fma(dr.fma(qa, ds, qb_line), ds, q_line))
