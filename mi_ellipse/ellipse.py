@@ -72,11 +72,19 @@ def ellipse_axes(a: mi.Vector2f, b: mi.Vector2f) -> Ellipse:
 
     # Major direction: angle phi with (cos 2phi, sin 2phi) ~ (half_diff, q).
     # Half-angle formulas avoid trigonometry; a circle (root = 0) picks x.
+    # Only the larger of cos phi, sin phi comes from its half-angle formula,
+    # the other from sin 2phi = 2 sin cos: sqrt((1 - cos 2phi) / 2) cancels
+    # near 0 degrees (in float32 it snapped tilts below ~0.01 degrees to 0,
+    # which put a lookup 2.7e-5 off the oracle), the quotient does not.
     round_ = root <= 1e-30
-    c2 = dr.select(round_, 1.0, half_diff / dr.select(round_, 1.0, root))
-    cos = dr.sqrt(dr.maximum(0.5 * (1.0 + c2), 0.0))
-    sin = dr.sqrt(dr.maximum(0.5 * (1.0 - c2), 0.0))
-    sin = dr.select(q < 0, -sin, sin)
+    inv_root = dr.rcp(dr.select(round_, 1.0, root))
+    c2 = dr.select(round_, 1.0, half_diff * inv_root)   # cos 2phi
+    s2 = dr.select(round_, 0.0, q * inv_root)           # sin 2phi
+    larger = dr.sqrt(dr.maximum(0.5 * (1.0 + dr.abs(c2)), 0.5))
+    smaller = s2 * dr.rcp(2.0 * larger)                 # signed as q
+    near_x = c2 >= 0                                    # |phi| <= 45 degrees
+    cos = dr.select(near_x, larger, dr.abs(smaller))
+    sin = dr.select(near_x, smaller, dr.select(q < 0, -larger, larger))
     return Ellipse(major * scale, minor * scale, cos, sin, valid, huge)
 
 

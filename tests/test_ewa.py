@@ -1,5 +1,7 @@
 """The elliptical filter (issue 3) against independent oracles: a brute-force
 numpy convolution, a level-colour pyramid, and invariances."""
+import math
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -332,3 +334,30 @@ def test13_known_zero_jacobian_skips_the_filter(variant_llvm_ad_rgb, filter_type
     computed = np.array(tex.eval(si))
     assert traced != []
     np.testing.assert_allclose(computed, literal, atol=1e-6)
+
+
+@pytest.mark.parametrize("degrees", [0.0, 1e-4, 0.005, 0.3, 44.9, 45.0, 89.99, 90.0, 135.0, 179.997])
+def test14_axes_of_nearly_aligned_ellipses(variants_rgb, degrees):
+    """ellipse_axes against float64 numpy (SVD) for tilts down to 1e-4
+    degrees and near 45 / 90 degrees: the direction of a 4:1 ellipse within
+    1e-5 rad (the half-angle formula alone snapped tilts below ~0.01 degrees
+    to 0 in float32), both radii within 1e-6 relative."""
+    from mi_ellipse.ellipse import ellipse_axes
+
+    phi = math.radians(degrees)
+    R = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    for scale in (1e-3, 1.0, 1e4):
+        M = R @ np.diag([4.0, 1.0]) * scale
+        # Pixel axes turned by 0.6 rad: the same ellipse (the image of the
+        # unit disc), but M's columns are no longer its axes.
+        Q = np.array([[math.cos(0.6), -math.sin(0.6)], [math.sin(0.6), math.cos(0.6)]])
+        Ms = M @ Q
+        a = mi.Vector2f(float(Ms[0, 0]), float(Ms[1, 0]))
+        b = mi.Vector2f(float(Ms[0, 1]), float(Ms[1, 1]))
+        e = ellipse_axes(a, b)
+        got = [float(np.array(v).ravel()[0]) for v in (e.major, e.minor, e.cos, e.sin)]
+        assert abs(got[0] / (4 * scale) - 1) < 1e-6 and abs(got[1] / scale - 1) < 1e-6, got
+        # The axis is a line: phi and phi + 180 degrees are the same.
+        want = np.array([math.cos(phi), math.sin(phi)])
+        err = min(np.abs(np.array(got[2:]) - want).max(), np.abs(np.array(got[2:]) + want).max())
+        assert err < 1e-5, (degrees, scale, got[2:], want)
