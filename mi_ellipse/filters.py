@@ -301,8 +301,9 @@ class Lookups:
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
         centres lie inside the (clamped) ellipse ``e``, visiting only its
-        spans (the runs of such texels along a row or a column). Returns (reference texel, weighted sum of differences to it,
-        weight sum, texels visited)."""
+        spans (the runs of such texels along a row or a column). Returns
+        (reference texel, weighted sum of differences to it, weight sum,
+        texels visited)."""
         table = self.level_table(lvl)
         width, height, offset, inv_w, inv_h = table
         sxx, sxy, syy = level_covariance(e, width / self.w0, height / self.h0,
@@ -376,14 +377,16 @@ class Lookups:
         ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
         # Along a span the scaled q is a quadratic in s, so the Gaussian of
-        # the next texel is this one's times 2^(D + (2k - 1) qa), D = 2 qa ds
-        # + qb dt: one exp2 per iteration for D, loop-invariant factors for
-        # the rest, instead of an exp2 per texel. The products stay in range
-        # between texels inside the ellipse for alpha up to
-        # _RECURRENCE_MAX_ALPHA (slots past the span end are masked anyway).
+        # texel k + 1 of an iteration is texel k's times 2^(q(s+1) - q(s))
+        # (one exp2 per iteration) times 2^(2 k qa) (loop-invariant): no
+        # exp2 per texel. Each factor is a ratio of weights of neighbouring
+        # texels inside the ellipse, so it stays in exp2_clamped's range for
+        # alpha up to _RECURRENCE_MAX_ALPHA (a slot k is inside only where
+        # the span is >= k texels long, which bounds qa; slots past the span
+        # end are masked).
         recurrence = self.alpha <= _RECURRENCE_MAX_ALPHA
         if recurrence:
-            steps = [None] + [exp2_clamped(qa * float(2 * k - 1)) for k in range(1, _UNROLL)]
+            steps = [None, None] + [exp2_clamped(qa * float(2 * k)) for k in range(1, _UNROLL - 1)]
 
         # Texel indices of an iteration's slots. Inside the level (the common
         # case) they are consecutive texels of the line; a span that runs
@@ -419,11 +422,13 @@ class Lookups:
             if recurrence:
                 ds = s - cs
                 gauss = exp2_clamped(dr.fma(dr.fma(qa, ds, qb_line), ds, q_line))
-                ratio = exp2_clamped(dr.fma(qa, ds + ds, qb_line))
+                ratio = exp2_clamped(dr.fma(qa, ds + ds + 1.0, qb_line))  # q(s+1) - q(s)
             for k in range(_UNROLL):
                 sk = s + float(k)
                 if recurrence:
-                    if k:
+                    if k == 1:
+                        gauss = gauss * ratio
+                    elif k:
                         gauss = gauss * (ratio * steps[k])
                 else:
                     ds = sk - cs

@@ -361,3 +361,31 @@ def test14_axes_of_nearly_aligned_ellipses(variants_rgb, degrees):
         want = np.array([math.cos(phi), math.sin(phi)])
         err = min(np.abs(np.array(got[2:]) - want).max(), np.abs(np.array(got[2:]) + want).max())
         assert err < 1e-5, (degrees, scale, got[2:], want)
+
+
+@pytest.mark.parametrize("alpha", [20.0, 20.5])
+def test15_sharp_kernels_on_thin_spans(variant_llvm_ad_rgb, alpha):
+    """At the largest alpha whose weights come from the product recurrence
+    (20) and just above it (an exp2 per texel), with no reconstruction and
+    minor radii down to 0.37 texel, every orientation: the oracle holds.
+    (Thin tilted ellipses have spans of two texels with a half-length near
+    0.5, where the recurrence's factors are largest.)"""
+    rng = np.random.default_rng(15)
+    data = rng.random((H, W, 1)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "alpha": alpha,
+                        "reconstruction": 0.0, "radius": 0.5, "max_eccentricity": 1e4,
+                        "max_minor_texels": 1e4})
+    uv, jac = [], []
+    for angle in np.linspace(0, np.pi, 25):
+        # (majors >= 1 texel: smaller footprints are magnified, bilinear)
+        for minor, major in ((0.5, 1.2), (0.55, 6.0), (0.8, 20.0), (1.5, 3.0)) + ((0.37, 8.0),) * 8:
+            uv.append(rng.uniform(0, 1, 2))
+            jac.append(jacobian(major, minor, angle, size=1) * np.array([1 / W, 1 / H, 1 / W, 1 / H]))
+    uv, jac = np.array(uv), np.array(jac)
+    got = evaluate(tex, uv, jac)[:, 0]
+    with np.errstate(invalid="ignore"):  # 0 / 0 where no texel centre is inside
+        want = np.array([brute_force(data, u, j, "repeat", alpha=alpha, reconstruction=0.0)[0]
+                         for u, j in zip(uv, jac)])
+    ok = np.isfinite(want)  # (a tiny ellipse may hold no texel centre: no oracle value)
+    assert ok.sum() > 200
+    assert np.max(np.abs(got[ok] - want[ok])) <= 1e-4
