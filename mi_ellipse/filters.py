@@ -378,8 +378,8 @@ class Lookups:
 
         # Along a span the scaled q is a quadratic in s, so the Gaussian of
         # texel k + 1 of an iteration is texel k's times 2^(q(s+1) - q(s))
-        # (one exp2 per iteration) times 2^(2 k qa) (loop-invariant): no
-        # exp2 per texel. Each factor is a ratio of weights of neighbouring
+        # times 2^(2 k qa) (loop-invariant): two exp2 per iteration (the first
+        # texel's and the ratio), none per texel. Each factor is a ratio of weights of neighbouring
         # texels inside the ellipse, so it stays in exp2_clamped's range for
         # alpha up to _RECURRENCE_MAX_ALPHA (a slot k is inside only where
         # the span is >= k texels long, which bounds qa; slots past the span
