@@ -70,9 +70,10 @@ def _scene_graph(root):
 
 
 class _Held:
-    """Objects out of sight of Dr.Jit's loop-state traversal: a plain Python
-    object is passed through a symbolic loop as it is, where a dict or a
-    Mitsuba object would be traversed for JIT arrays."""
+    """Attributes out of sight of Dr.Jit's loop-state traversal. The
+    integrator is state of its own path loop, and Dr.Jit traverses its
+    attributes (a dict, a JIT array) for JIT arrays; a plain Python object
+    is passed through as it is."""
 
     def __init__(self, **objects):
         self.__dict__.update(objects)
@@ -701,11 +702,9 @@ def _define_class():
                 else:
                     valid_ray |= active & si.is_valid()
             else:
-                # Objects the loop only reads stay out of its state: as state,
-                # Dr.Jit would traverse them (aov_pairs' texel buffers, every
-                # array of the scene), find them unchanged, and trace the
-                # whole body a second time to drop them.
-                held = _Held(scene=scene)
+                # (aov_pairs holds textures: as loop state Dr.Jit would traverse
+                # their texel buffers, find them unchanged, and trace the whole
+                # body a second time to drop them.)
                 while dr.hint(active, max_iterations=self.max_depth, label="ellipse_path",
                               exclude=[aov_pairs]):
                     si = pi.compute_surface_interaction(ray, ray_flags)
@@ -722,10 +721,10 @@ def _define_class():
 
                     # ---------------------- Direct emission ----------------------
                     # (In scalar variants only if an emitter was hit: no null calls.)
-                    if dr.hint(jit or si.emitter(held.scene) is not None, mode="scalar"):
-                        ds = mi.DirectionSample3f(held.scene, si=si, ref=prev_si)
+                    if dr.hint(jit or si.emitter(scene) is not None, mode="scalar"):
+                        ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
                         # (select: scalar variants ignore the mask)
-                        em_pdf = dr.select(prev_bsdf_delta, 0.0, held.scene.pdf_emitter_direction(
+                        em_pdf = dr.select(prev_bsdf_delta, 0.0, scene.pdf_emitter_direction(
                             prev_si, ds, _not(prev_bsdf_delta)))
                         mis_bsdf = _mis_weight(prev_bsdf_pdf, em_pdf)
                         em_val = ds.emitter.eval(si, prev_bsdf_pdf > 0.0)
@@ -741,7 +740,7 @@ def _define_class():
 
                         # ---------------------- Emitter sampling ----------------------
                         active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                        ds, em_weight = held.scene.sample_emitter_direction(
+                        ds, em_weight = scene.sample_emitter_direction(
                             si, sampler.next_2d(), True, active_em)
                         active_em &= ds.pdf != 0.0
                         wo = si.to_local(ds.d)
@@ -809,7 +808,7 @@ def _define_class():
                                                throughput)
                         active = active_next & (_not(rr_active) | rr_continue) & (throughput_max != 0.0)
 
-                        pi = held.scene.ray_intersect_preliminary(ray, coherent=False, active=active)
+                        pi = scene.ray_intersect_preliminary(ray, coherent=False, active=active)
 
                     else:
                         valid_ray |= active & si.is_valid()
