@@ -4,8 +4,8 @@ anisotropic and EWA (elliptical weighted average).
 :class:`Lookups` owns the Dr.Jit copy of a :class:`~mi_ellipse.pyramid.Pyramid`
 and evaluates lookups for the active Mitsuba variant. ``decode`` turns a
 fetched texel (``mi.Float`` or a 4-wide ``mi.Vector4f``) into the value that is
-averaged: identity for RGB, an sRGB-model spectrum in spectral variants (as
-Mitsuba's ``bitmap`` upsamples each texel before blending).
+averaged: its RGB part for RGB, an sRGB-model spectrum in spectral variants
+(as Mitsuba's ``bitmap`` upsamples each texel before blending).
 
 ``nearest`` and ``bilinear`` use exactly the arithmetic of Dr.Jit's
 ``Texture`` (the storage of Mitsuba's ``bitmap``): same position rounding,
@@ -209,13 +209,16 @@ class Lookups:
         return self.gather(self.wrap(x, width, inv_w), self.wrap(y, height, inv_h),
                            width, offset, active)
 
+    def periods_off(self, uv):
+        """``uv`` less whole periods of a repeat (1) or mirror (2) texture:
+        the same texels, in [0, period), exactly (no rounding)."""
+        period = 1.0 if self.wrap_mode == "repeat" else 2.0
+        return dr.fma(-period, dr.floor(uv / period), uv)
+
     def reduce_uv(self, uv):
         if self.wrap_mode == "clamp":
             return dr.clip(uv, -_UV_REDUCE, _UV_REDUCE)
-        period = 1.0 if self.wrap_mode == "repeat" else 2.0
-        far = dr.abs(uv) > _UV_REDUCE
-        reduced = dr.fma(-period, dr.floor(uv / period), uv)
-        return dr.select(far, reduced, uv)
+        return dr.select(dr.abs(uv) > _UV_REDUCE, self.periods_off(uv), uv)
 
     # ------------------------------------------------- bitmap-exact filters
     def nearest(self, uv, active, level=0):
@@ -328,11 +331,9 @@ class Lookups:
             cx = dr.clip(dr.fma(uv.x, width, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
             cy = dr.clip(dr.fma(uv.y, height, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
         else:
-            period = 1.0 if self.wrap_mode == "repeat" else 2.0
-            ux = dr.fma(-period, dr.floor(uv.x / period), uv.x)
-            uy = dr.fma(-period, dr.floor(uv.y / period), uv.y)
-            cx = dr.fma(ux, width, -0.5)
-            cy = dr.fma(uy, height, -0.5)
+            u = self.periods_off(uv)
+            cx = dr.fma(u.x, width, -0.5)
+            cy = dr.fma(u.y, height, -0.5)
         # Spans run along the ellipse's longer extent: a thin ellipse near
         # the horizon is ~3 texels wide and ~20 long, and per-span work (the
         # span ends, the line's wrap) and the unrolled tail are paid per
