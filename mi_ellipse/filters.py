@@ -85,7 +85,6 @@ def _is_jit() -> bool:
 
 class Lookups:
     def __init__(self, pyramid, wrap_mode: str, decode, zero):
-        self.pyr = pyramid
         self.wrap_mode = wrap_mode
         self.decode = decode          # texel -> value to average
         self.zero = zero              # () -> zero of the decoded type
