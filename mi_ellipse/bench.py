@@ -52,7 +52,7 @@ from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneErr
                      builtin_twin, load_scene, plugins_available, render_timed)
 
 __all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "run_bench", "root_message",
-           "release_scenes", "unload",
+           "release_scenes",
            "DEFAULT_RADIUS", "DEFAULT_ALPHA", "SETTING_KEYS"]
 
 #: ``radius``/``alpha`` of the Gaussian reference when a scene does not set them
@@ -252,22 +252,6 @@ def root_message(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}"
 
 
-def unload(mi_scene) -> None:
-    """Break reference cycles that would keep ``mi_scene`` alive after ``del``.
-
-    ellipse_path caches ``(shapes, footprint textures)`` in ``_held.gate``: the
-    integrator, owned by the scene, holds the scene, a cycle through C++
-    reference counts that Python's collector cannot see. Every leaked scene's
-    emitter stays in the emitter dispatch: after 30 leaked plane scenes a
-    1-spp render of another scene took 155 ms instead of 7 ms. (No-op once
-    the integrator no longer holds its scene.)
-    """
-    held = getattr(mi_scene.integrator(), "_held", None)
-    gate = getattr(held, "gate", None)
-    if isinstance(gate, dict):
-        gate.clear()
-
-
 def release_scenes() -> None:
     """Collect unreachable scenes now, before the next one loads: a scene kept
     alive by a reference cycle (Python plugins make them) would still take part
@@ -382,8 +366,6 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
                 notes.append(f"{sf.name}: {method.name} {dict(method.settings) or ''} failed: "
                              f"{root_message(e)}")
                 log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
-            if mi_scene is not None:
-                unload(mi_scene)
             del mi_scene
             release_scenes()
     bar.close()

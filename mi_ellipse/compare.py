@@ -23,7 +23,7 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .bench import (PEER_METHOD, PEER_TIMING, Method, _gaussian_of, _settings_of, measure,
-                    measure_peer, peer_fields, release_scenes, scene_for, unload)
+                    measure_peer, peer_fields, release_scenes, scene_for)
 from .metrics import flip_map
 from .reference import BOX, ReferenceSpec, get_reference
 from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
@@ -53,7 +53,7 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
                 builtin: Sequence[Tuple[str, int]] = DEFAULT_BUILTIN,
                 ref_spec: ReferenceSpec = ReferenceSpec(), cache_dir: Optional[Path] = None,
                 crop: Optional[Tuple[int, int, int, int]] = None, progress: bool = True,
-                log=print, peers: Sequence[str] = ()) -> List[dict]:
+                peers: Sequence[str] = ()) -> List[dict]:
     """Render ``filters`` (ellipse_bitmap filter types, or bitmap ones for a scene
     without ellipse_bitmap) at ``spp``, the ``builtin`` baselines and the
     ``peers`` (``oiio:default``); write the figures and tables; return the
@@ -101,7 +101,6 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
             target, tp = scene_for(sf, method, p)
             mi_scene = load_scene(target, tp)
             scores, sec, spread, img = measure(mi_scene, n, refs)
-            unload(mi_scene)
             del mi_scene
             extra = {"seconds": sec, "seconds_spread": list(spread)}
         release_scenes()

@@ -49,8 +49,6 @@ _TILED, _LONG_NAMES, _DEEP, _MULTIPART = 0x200, 0x400, 0x800, 0x1000
 # last byte: mode | rounding << 4.
 ONE_LEVEL, MIPMAP_LEVELS, RIPMAP_LEVELS = 0, 1, 2
 ROUND_DOWN, ROUND_UP = 0, 1
-_MODE_NAMES = {ONE_LEVEL: "ONE_LEVEL", MIPMAP_LEVELS: "MIPMAP_LEVELS",
-               RIPMAP_LEVELS: "RIPMAP_LEVELS"}
 _CHUNK_HEAD = struct.Struct("<iiiii")  # tile x, tile y, level x, level y, data size
 
 

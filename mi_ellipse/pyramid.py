@@ -27,6 +27,9 @@ import os
 
 import numpy as np
 
+from .images import linear_to_srgb
+from .registry import choice
+
 FORMATS = ("auto", "variant", "float16", "uint8")
 
 #: Rec. 709 luminance weights, as Mitsuba's ``luminance()``.
@@ -36,11 +39,6 @@ LUMINANCE = np.array([0.212671, 0.715160, 0.072169], dtype=np.float64)
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
-
-
-def linear_to_srgb(x: np.ndarray) -> np.ndarray:
-    x = np.asarray(x, dtype=np.float64)
-    return np.where(x <= 0.0031308, x * 12.92, 1.055 * np.maximum(x, 0) ** (1 / 2.4) - 0.055)
 
 
 def load_texels(props, name: str = "ellipse_bitmap"):
@@ -53,11 +51,7 @@ def load_texels(props, name: str = "ellipse_bitmap"):
     import mitsuba as mi
 
     raw = bool(props.get("raw", False))
-    fmt = str(props.get("format", "auto"))
-    if fmt not in FORMATS:
-        raise ValueError(
-            f'{name}: invalid format "{fmt}", must be one of: "auto", "variant", '
-            f'"float16", or "uint8"!')
+    fmt = choice(props, "format", "auto", FORMATS, name)
 
     sources = [k for k in ("filename", "bitmap", "data") if k in props]
     if len(sources) != 1:
@@ -113,7 +107,7 @@ def load_texels(props, name: str = "ellipse_bitmap"):
     if fmt == "float16" or (fmt == "auto" and stored_bits == 16):
         texels = texels.astype(np.float16).astype(np.float32)
     elif fmt == "uint8" and stored_bits != 8:
-        q = texels if raw else linear_to_srgb(np.clip(texels, 0, 1))
+        q = texels if raw else linear_to_srgb(texels)  # (clipped to [0, 1])
         q = np.floor(np.clip(q, 0, 1) * 255 + 0.5) / 255
         texels = (q if raw else srgb_to_linear(q)).astype(np.float32)
     return np.ascontiguousarray(texels, dtype=np.float32), desc
@@ -314,10 +308,6 @@ class Pyramid:
             self._flat = np.array(self.flat_jit.numpy(), dtype=np.float32)
         return self._flat
 
-    @flat.setter
-    def flat(self, value):
-        self._flat = value
-
     @property
     def levels(self):
         if self._levels is None:
@@ -330,10 +320,6 @@ class Pyramid:
     @property
     def level_count(self) -> int:
         return len(self.sizes)
-
-    @property
-    def nbytes(self) -> int:
-        return int(self._counts.sum()) * self.channels * 4
 
     def mean(self) -> np.ndarray:
         """Mean texel (the 1x1 top level), per source channel."""

@@ -13,8 +13,7 @@ def per_variant(define, register_with: str, name: str):
     ``define()`` the first time a variant is seen and registers it with
     ``mi.<register_with>`` (``"register_texture"``, ``"register_integrator"``;
     looked up at call time, since ``mi``'s functions follow the active
-    variant). Idempotent; returns the class. Also returns the per-variant
-    class dict."""
+    variant). Idempotent; returns the class."""
     classes = {}
 
     def register():
@@ -26,7 +25,7 @@ def per_variant(define, register_with: str, name: str):
         return cls
 
     register.__doc__ = f"Register ``{name}`` for the active variant (idempotent)."
-    return register, classes
+    return register
 
 
 def choice(props, key, default, legal, plugin):

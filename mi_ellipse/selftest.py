@@ -34,6 +34,8 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .pyramid import LUMINANCE
+
 __all__ = ["SPECIAL_VALUES", "TEXTURES", "adversarial_lookups", "documented_bound",
            "evaluate", "footprint_counts", "check_lookups", "run", "main"]
 
@@ -189,7 +191,7 @@ def check_lookups(tex, data: np.ndarray, uv: np.ndarray, jac: np.ndarray,
     channels = data.shape[2]
     flat = data.reshape(-1, channels).astype(np.float64)
     if method == "eval_1" and channels == 3:
-        flat = flat @ np.array([0.212671, 0.715160, 0.072169])[:, None]
+        flat = flat @ LUMINANCE[:, None]
     lo, hi = flat.min(0), flat.max(0)
     ft = tex.filter_type
 
@@ -219,7 +221,7 @@ def check_lookups(tex, data: np.ndarray, uv: np.ndarray, jac: np.ndarray,
     # Degenerate branches (docstring): mean for non-finite uv; for the
     # footprint filters bilinear for NaN/zero J, mean for infinite J.
     uv_bad = ~np.isfinite(uv).all(1)
-    mean = tex.pyramid.levels[-1].reshape(-1).astype(np.float64)
+    mean = tex.pyramid.mean()
     if method == "eval_1" and channels == 3:
         mean = np.array([evaluate(tex, np.full((1, 2), np.nan, np.float32),
                                   np.zeros((1, 4), np.float32), method)[0, 0]])

@@ -18,12 +18,13 @@ Plain ``mitsuba`` (without ``mi-ellipse``) needs ``mi-ellipse textures`` once fi
 """
 from __future__ import annotations
 
-import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional
 
 import numpy as np
+
+from .images import write_png
 
 __all__ = ["TEXTURES", "checker", "zoneplate", "write_texture", "write_textures",
            "ensure_scene_textures", "default_texture_dir"]
@@ -84,7 +85,7 @@ def write_texture(name: str, path: Path) -> Path:
     data = TEXTURES[name]()
     # Written through a temporary name so a concurrent reader never sees half a file.
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    _write_png(tmp, data)
+    write_png(tmp, data)  # (uint8 sRGB, written as it is)
     tmp.replace(path)
     return path
 
@@ -105,7 +106,6 @@ def write_textures(out_dir: Optional[Path] = None, names: Optional[Iterable[str]
     return written
 
 
-_FILENAME_RE = re.compile(r"\$(\w+)|\$\{(\w+)\}")
 
 
 def ensure_scene_textures(scene_path: Path) -> List[Path]:
@@ -131,9 +131,3 @@ def ensure_scene_textures(scene_path: Path) -> List[Path]:
             made.append(write_texture(path.stem, path))
     return made
 
-
-def _write_png(path: Path, data: np.ndarray) -> None:
-    """8-bit sRGB PNG through Mitsuba (no extra dependency)."""
-    import mitsuba as mi  # Bitmap needs no variant
-    bmp = mi.Bitmap(np.ascontiguousarray(data), mi.Bitmap.PixelFormat.RGB)
-    bmp.write(str(path))

@@ -309,8 +309,7 @@ def _define_class():
             flat = pyr.flat.reshape(-1, 4)
             for i in range(flat.shape[0]):
                 c = mi.srgb_model_fetch(mi.ScalarColor3f(*[float(v) for v in flat[i, :3]]))
-                flat[i, :3] = [c[0], c[1], c[2]]
-            pyr.flat = flat.reshape(-1)
+                flat[i, :3] = [c[0], c[1], c[2]]  # (a view: pyr.flat changes)
 
         def _compute_mean(self, texels):
             if self.channels == 1:
@@ -505,7 +504,7 @@ def _define_class():
     return EllipseBitmap
 
 
-register, _classes = per_variant(_define_class, "register_texture", "ellipse_bitmap")
+register = per_variant(_define_class, "register_texture", "ellipse_bitmap")
 
 
 if mi.variant() is not None:

@@ -845,7 +845,7 @@ def _camera_partials(si, cam_o, cam_dd, cam_do, axis):
     return out
 
 
-register, _classes = per_variant(_define_class, "register_integrator", "ellipse_path")
+register = per_variant(_define_class, "register_integrator", "ellipse_path")
 
 
 if mi.variant() is not None:
