@@ -24,6 +24,8 @@ import time
 
 import numpy as np
 
+from . import textures
+
 
 def primary_hits(scene):
     """Surface interactions of rays through the pixel centres of the scene's
@@ -82,8 +84,8 @@ def _plane_footprints(lanes: int):
 
 
 def _checker(size=512, square=8):
-    i = np.arange(size) // square
-    return ((i[None, :] + i[:, None]) % 2).astype(np.float32)[..., None]
+    """One-channel 0/1 checkerboard, squares of ``square`` texels."""
+    return textures.checker(size, square)[..., :1].astype(np.float32) / 255
 
 
 def throughput(lanes: int, runs: int):

@@ -55,6 +55,9 @@ import time
 
 import numpy as np
 
+from . import textures
+from .metrics import rmse
+
 SECTIONS = ("equality", "time", "overhead", "mirror", "spp", "rough")
 
 
@@ -66,9 +69,7 @@ def _mi():
 
 def checker(n=256, check=8):
     """RGB checkerboard (float32, values 0/1), squares of ``check`` texels."""
-    i = np.arange(n) // check
-    a = ((i[:, None] + i[None, :]) % 2).astype(np.float32)
-    return np.repeat(a[:, :, None], 3, axis=2)
+    return textures.checker(n, check).astype(np.float32) / 255
 
 
 def _sensor(origin, target, res, fov):
@@ -165,13 +166,6 @@ def converged(scene, integrator, spp, chunk=256, seed=1000):
         img = np.array(render(scene, integrator, min(spp, chunk), seed=seed + k), np.float64)
         acc = img if acc is None else acc + img
     return acc / n
-
-
-def rmse(a, b, mask=None):
-    d = (np.asarray(a, np.float64) - b) ** 2
-    if mask is not None:
-        d = d[mask]
-    return float(math.sqrt(np.mean(d)))
 
 
 def mirror_mask(scene):

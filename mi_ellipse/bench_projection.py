@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .metrics import rmse as _rmse
+
 
 def _render(sf, params, spp, seed=0):
     import drjit as dr
@@ -43,10 +45,6 @@ def _reference(sf, params, spp):
         acc = acc + _render(sf, p, n, seed) * n
         done, seed = done + n, seed + 1
     return acc / spp
-
-
-def _rmse(a, b):
-    return float(np.sqrt(np.mean((a - b) ** 2)))
 
 
 def _lookup_cost(sf, params, lanes, runs):

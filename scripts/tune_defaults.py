@@ -34,6 +34,7 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     import mi_ellipse
     mi_ellipse.register()
+    from mi_ellipse import metrics
     from mi_ellipse.plugins.ellipse_path import footprint_textures
     from mi_ellipse.reference import get_reference, BOX
     from mi_ellipse.scenes import SceneFile, load_scene
@@ -58,7 +59,7 @@ def main(argv=None):
                             max_eccentricity=e, alpha=a)
         tex._build(tex.texels)
         img = np.array(mi.render(scene, spp=1, seed=0))[..., :3]
-        rmse = float(np.sqrt(np.mean((img - ref) ** 2)))
+        rmse = metrics.rmse(img, ref)
         count = _mean_texels(scene, tex)
         ratio = float("nan")
         if args.runs:

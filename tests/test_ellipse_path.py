@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import mi_ellipse
+from mi_ellipse.bench_integrator import checker as _checker  # RGB, 0/1
 
 
 
@@ -594,9 +595,6 @@ def test16_footprint_aovs(llvm):
 
 
 # ------------------------------------------- with the real ellipse_bitmap
-def _checker(n=256, check=8):
-    i = np.arange(n) // check
-    return ((i[:, None] + i[None, :]) % 2).astype(np.float32)[..., None].repeat(3, 2)
 
 
 def _flat_mirror_checker(filter_type, integrator, res=(48, 32)):
