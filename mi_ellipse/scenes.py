@@ -24,7 +24,7 @@ import numpy as np
 __all__ = [
     "ELLIPSE_TEXTURE", "ELLIPSE_INTEGRATOR", "BUILTIN_FILTERS", "ELLIPSE_FILTERS",
     "SceneFile", "SceneError", "builtin_twin", "supersampled", "load_scene",
-    "render_timed", "plugins_available", "repo_scene",
+    "render_timed", "filter_times", "plugins_available", "repo_scene",
 ]
 
 ELLIPSE_TEXTURE = "ellipse_bitmap"
@@ -300,3 +300,26 @@ def render_timed(scene, spp: int, seeds: Sequence[int], warmup: bool = True
         times.append(time.perf_counter() - t0)
         images.append(np.array(img, dtype=np.float32)[..., :3])
     return images, times
+
+
+def filter_times(scene, texture, filter_types: Sequence[str], runs: int, spp: int = 1
+                 ) -> Dict[str, List[float]]:
+    """Render times (s) of ``scene`` with ``texture`` (a loaded
+    ``ellipse_bitmap``) switched to each of ``filter_types`` in turn: ``runs``
+    rounds after a warm-up round, each rendering every type once (seed = the
+    round), so machine load hits all alike. One scene with its texture
+    switched, not one scene per filter: every render traces anew, so
+    switching costs nothing, while a second scene alive would join the
+    emitter calls of this one's kernel. The texture's filter is restored."""
+    saved = texture.filter_type
+    times: Dict[str, List[float]] = {ft: [] for ft in filter_types}
+    try:
+        for r in range(runs + 1):
+            for ft in filter_types:
+                texture.filter_type = ft
+                seconds = render_timed(scene, spp, [r], warmup=False)[1][0]
+                if r:  # round 0 traces and compiles each type's kernel
+                    times[ft].append(seconds)
+    finally:
+        texture.filter_type = saved
+    return times

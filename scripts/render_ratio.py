@@ -4,13 +4,13 @@ differentials (issue 3's render-cost target), on scenes/plane.xml at 1 spp.
     python scripts/render_ratio.py [--res 256,512] [--runs 9]
 
 `ellipse_path` is forced to trace differentials for both (`differentials=on`),
-so the ratio is the cost of the filter alone. Medians of --runs after two
-warm-up renders, one scene loaded at a time, both measured twice in one run.
+so the ratio is the cost of the filter alone. The plane's texture is switched
+between the two filters in interleaved rounds after a warm-up round
+(`mi_ellipse.scenes.filter_times`); printed are the median times and the
+median of the per-round ratios, twice per resolution.
 """
 import argparse
-import gc
 import statistics
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -21,41 +21,27 @@ def main(argv=None):
     ap.add_argument("--res", default="256,512")
     ap.add_argument("--runs", type=int, default=9)
     args = ap.parse_args(argv)
-    import drjit as dr
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     import mi_ellipse
     mi_ellipse.register()
-    from mi_ellipse.textures import ensure_scene_textures
+    from mi_ellipse.bench import release_scenes
+    from mi_ellipse.plugins.ellipse_path import footprint_textures
+    from mi_ellipse.scenes import SceneFile, filter_times, load_scene
 
-    scene_path = ROOT / "scenes" / "plane.xml"
-    ensure_scene_textures(scene_path)
-    xml = scene_path.read_text().replace("../cache", str(ROOT / "cache")).replace(
-        '<integrator type="ellipse_path">',
-        '<integrator type="ellipse_path"><string name="differentials" value="on"/>')
-
-    def timed(**params):
-        scene = mi.load_string(xml, **params)
-        for _ in range(2):
-            dr.eval(mi.render(scene, spp=1))
-            dr.sync_thread()
-        times = []
-        for seed in range(args.runs):
-            t0 = time.perf_counter()
-            dr.eval(mi.render(scene, spp=1, seed=seed))
-            dr.sync_thread()
-            times.append(time.perf_counter() - t0)
-        del scene
-        gc.collect()
-        return statistics.median(times) * 1e3
-
+    sf = SceneFile.read(ROOT / "scenes" / "plane.xml")
     for res in args.res.split(","):
-        size = dict(res=res, res_y=str(int(res) * 3 // 4))
+        scene = load_scene(sf, sf.params({"res": res}))
+        scene.integrator().differentials = "on"
+        tex = footprint_textures(scene)[0][0]
         for _ in range(2):
-            b = timed(filter_type="bilinear", **size)
-            e = timed(filter_type="ewa", **size)
+            t = filter_times(scene, tex, ("bilinear", "ewa"), args.runs)
+            b, e = (1e3 * statistics.median(t[k]) for k in ("bilinear", "ewa"))
+            ratio = statistics.median(x / y for x, y in zip(t["ewa"], t["bilinear"]))
             print(f"{res}x{int(res) * 3 // 4}: bilinear {b:.1f} ms, ewa {e:.1f} ms, "
-                  f"ewa / bilinear = {e / b:.2f}", flush=True)
+                  f"ewa / bilinear = {ratio:.2f}", flush=True)
+        del scene, tex
+        release_scenes()  # one scene alive at a time
 
 
 if __name__ == "__main__":

@@ -91,29 +91,11 @@ def main(argv=None):
 
 def _time_ratio(scene, tex, runs):
     """Median over ``runs`` pairs of 1-spp renders of (time with ``tex`` as
-    EWA) / (time with it bilinear), after a warm-up pair. The same scene,
-    its texture switched (every render traces anew, so switching is free): a
-    second scene alive would join the emitter calls of this one's kernel."""
+    EWA) / (time with it bilinear)."""
     import statistics
-    import time
-    import drjit as dr
-    import mitsuba as mi
-
-    def timed(filter_type, seed):
-        tex.filter_type = filter_type
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        dr.eval(mi.render(scene, spp=1, seed=seed))
-        dr.sync_thread()
-        return time.perf_counter() - t0
-
-    ratios = []
-    for seed in range(runs + 1):
-        r = timed("ewa", seed) / timed("bilinear", seed)
-        if seed:
-            ratios.append(r)
-    tex.filter_type = "ewa"
-    return statistics.median(ratios)
+    from mi_ellipse.scenes import filter_times
+    t = filter_times(scene, tex, ("ewa", "bilinear"), runs)
+    return statistics.median(e / b for e, b in zip(t["ewa"], t["bilinear"]))
 
 
 def _mean_texels(scene, tex):
