@@ -294,6 +294,11 @@ def _define_class():
                 self._to_srgb_coefficients(self.pyramid)
             self._mean = self._compute_mean(texels)
             self.lookups = Lookups(self.pyramid, self.wrap_mode, None, None)
+            self.apply_settings()
+
+        def apply_settings(self):
+            """Make the lookups follow ``self.settings`` (after changing it:
+            the pyramid stays as it is)."""
             # reconstruction > 1/2 texel^2: no EWA ellipse can miss every texel centre.
             self.lookups.always_hits = self.settings["reconstruction"] > 0.5
             self.lookups.alpha = self.settings["alpha"]

@@ -57,7 +57,7 @@ def main(argv=None):
     for r, m, rec, e, a in itertools.product(*grid):
         tex.settings.update(radius=r, max_minor_texels=m, reconstruction=rec,
                             max_eccentricity=e, alpha=a)
-        tex._build(tex.texels)
+        tex.apply_settings()
         img = np.array(mi.render(scene, spp=1, seed=0))[..., :3]
         rmse = metrics.rmse(img, ref)
         count = _mean_texels(scene, tex)
