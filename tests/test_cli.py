@@ -120,7 +120,7 @@ def test06_textures(tmp_path):
     assert c[0, 0, 0] == 0 and c[0, 8, 0] == 255 and c[8, 8, 0] == 0
     assert np.array_equal(c, np.roll(c, 16, axis=(0, 1)))  # tiles
     z = zoneplate()
-    assert z.shape == (360, 600, 3) and 600 & 599 and 360 & 359  # not powers of two
+    assert z.shape == (360, 600, 3)  # not powers of two
     assert z[180, 300, 0] >= 254  # bright centre
     with pytest.raises(ValueError, match="multiple"):
         checker(60, 8)

@@ -1,5 +1,7 @@
 """ellipse_bitmap as a drop-in for Mitsuba's bitmap (issue 2): loading,
 parity of nearest/bilinear with bitmap, the pyramid, and every error path."""
+import zlib
+
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -78,7 +80,8 @@ def test02_register_is_idempotent_and_follows_variant(images):
 def test03_parity_with_bitmap(variants_rgb, images, image, filter_type, wrap_mode):
     """>= 1e4 random uv inside and far outside [0, 1], with a rotating and
     scaling to_uv: max abs difference to bitmap <= 1e-5."""
-    rng = np.random.default_rng(abs(hash((image, filter_type, wrap_mode))) % 2**32)
+    # (crc32, not hash(): Python salts string hashes per process)
+    rng = np.random.default_rng(zlib.crc32(f"{image} {filter_type} {wrap_mode}".encode()))
     to_uv = mi.ScalarTransform4f().rotate([0, 0, 1], 33).scale([2.5, 1.5, 1])
     kw = dict(filename=images[image], filter_type=filter_type, wrap_mode=wrap_mode, to_uv=to_uv)
     a, b = _pair(**kw)

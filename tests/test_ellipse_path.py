@@ -616,7 +616,6 @@ def _flat_mirror_checker(filter_type, integrator, res=(48, 32)):
 
 
 def test17_ewa_in_a_mirror_beats_bilinear_at_16spp(llvm):
-    pytest.importorskip("mi_ellipse.pyramid")
     res = (48, 32)
     ref = _render(_flat_mirror_checker("bilinear", {"type": "path"}, res), spp=512, seed=9)
     # which pixels see the mirror
@@ -640,7 +639,6 @@ def test18_footprint_aovs_of_ellipse_bitmap(llvm):
     """The AOVs come from the texture's footprint_info: its major/minor radii
     are the singular values of the Jacobian it was given (offset 1, negligible
     near clip: compute_uv_partials) times resolution, to_uv and radius."""
-    pytest.importorskip("mi_ellipse.pyramid")
     res, n, rep, radius = (32, 24), 256, 8.0, 0.7
     tex = {"type": "ellipse_bitmap", "bitmap": mi.Bitmap(_checker(n)), "raw": True,
            "filter_type": "ewa", "radius": radius, "to_uv": T().scale([rep, rep, 1])}

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from lookup_utils import evaluate, footprint_info
+from mi_ellipse.selftest import documented_bound
 
 H, W = 37, 53  # odd, non-power-of-two
 
@@ -217,9 +218,10 @@ def test08_rotation_invariance(variant_llvm_ad_rgb):
     jac = np.array([jacobian(rng.uniform(1, 16), rng.uniform(1, 2), rng.uniform(0, np.pi), n)
                     for _ in range(20)])
     same = jac[:, [2, 3, 0, 1]] * np.array([1, 1, -1, -1])  # (dx, dy) -> (dy, -dx)
-    np.testing.assert_allclose(evaluate(tex, uv, jac), evaluate(tex, uv, same), atol=1e-6)
+    value = evaluate(tex, uv, jac)
+    np.testing.assert_allclose(value, evaluate(tex, uv, same), atol=1e-6)
     rot = np.stack([-jac[:, 1], jac[:, 0], -jac[:, 3], jac[:, 2]], 1)  # R(90) M
-    np.testing.assert_allclose(evaluate(tex, uv, jac), evaluate(tex, uv, rot), atol=1e-5)
+    np.testing.assert_allclose(value, evaluate(tex, uv, rot), atol=1e-5)
 
 
 def test09_degenerate_footprints_are_documented_branches(variant_llvm_ad_rgb):
@@ -246,9 +248,7 @@ def test10_loop_work_is_bounded(variant_llvm_ad_rgb):
     uv = rng.uniform(-5, 5, (n, 2))
     jac = rng.normal(0, 1, (n, 4)) * np.exp(rng.uniform(-12, 3, (n, 1)))
     count = footprint_info(tex, uv, jac)[3]
-    e, m, rec = (tex.settings[k] for k in ("max_eccentricity", "max_minor_texels",
-                                           "reconstruction"))
-    bound = 2 * np.pi * (2 * m + np.sqrt(rec) + 1) * (2 * e * m + np.sqrt(rec) + 1)
+    bound = documented_bound(tex)
     assert count.max() <= bound, (count.max(), bound)
     assert np.all(np.isfinite(evaluate(tex, uv, jac)))
 

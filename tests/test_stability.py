@@ -428,14 +428,6 @@ def test15_bad_parameters_through_xml(variant_llvm_ad_rgb, tmp_path):
 
 
 # ============================================================ scene level
-def _has_ellipse_path():
-    try:
-        mi.load_dict({"type": "ellipse_path"})
-        return True
-    except Exception:                       # noqa: BLE001 - not registered yet
-        return False
-
-
 def _plane_scene(tex, origin, target, size=1.0, fov=40.0, res=(32, 24), up=(0, 0, 1),
                  near_clip=1e-4):
     """An emissive square plane z = 0 of half-size ``size`` (uv over [0, 1]^2)
@@ -487,7 +479,7 @@ def _assert_scene(scene, tex, data, render=True, min_hits=1):
         (value.min(), value.max())
     assert count.max(initial=0) <= documented_bound(tex)
     _TALLY["lookups"] += len(value)
-    if render and _has_ellipse_path():
+    if render:
         t0 = time.time()
         img = np.array(mi.render(scene, integrator=mi.load_dict(
             {"type": "ellipse_path", "max_depth": 1}), spp=1))
@@ -576,8 +568,6 @@ def test20_scene_1x1_texture(variant_llvm_ad_rgb, filter_type):
 def test21_scene_texel_counts_through_ellipse_path(variant_llvm_ad_rgb, checker):
     """ellipse_path's footprint_texels AOV (a diffuse grazing floor under a
     constant sky): every pixel's EWA work within the documented bound."""
-    if not _has_ellipse_path():
-        pytest.skip("ellipse_path is not registered")
     tex = _tex(checker, filter_type="ewa", to_uv=T().scale([200, 200, 1]))
     scene = mi.load_dict({
         "type": "scene",
@@ -598,8 +588,6 @@ def test21_scene_texel_counts_through_ellipse_path(variant_llvm_ad_rgb, checker)
 def test22_footprint_aovs_with_emissive_texture(variant_llvm_ad_rgb, checker):
     """The same AOVs when the texture is an area emitter's radiance (this
     once failed with a dr.while_loop state-size mismatch)."""
-    if not _has_ellipse_path():
-        pytest.skip("ellipse_path is not registered")
     tex = _tex(checker, filter_type="ewa")
     scene = _plane_scene(tex, (0, -1, 0.3), (0, 1, 0), size=1.0, fov=60, res=(16, 12))
     img = np.array(mi.render(scene, integrator=mi.load_dict(
