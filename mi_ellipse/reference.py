@@ -30,7 +30,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Dict, Mapping, Optional, Tuple
 
@@ -143,6 +143,8 @@ class Reference:
     seconds: float = 0.0      # render time when it was made
     cached: bool = False      # loaded from the cache rather than rendered now
     spp: int = 0              # samples per final pixel actually taken
+    # Filtered images by kind: compare and bench ask for the same ones per run.
+    _images: Dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def k(self) -> int:
@@ -155,8 +157,13 @@ class Reference:
         return gaussian_downsample(img, self.k, radius, alpha)
 
     def image(self, kind: str = BOX) -> np.ndarray:
-        """The reference image of ``kind`` (``"box"`` or a :func:`gaussian_name`)."""
-        return self._filter(kind, 0.5 * (self.half_a + self.half_b)).astype(np.float32)
+        """The reference image of ``kind`` (``"box"`` or a :func:`gaussian_name`),
+        filtered once per kind (read-only: it is shared)."""
+        if kind not in self._images:
+            img = self._filter(kind, 0.5 * (self.half_a + self.half_b)).astype(np.float32)
+            img.setflags(write=False)
+            self._images[kind] = img
+        return self._images[kind]
 
     def convergence(self, kind: str = BOX) -> float:
         """Estimated RMSE of :meth:`image` against its infinite-spp limit."""
