@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from . import textures
+from .selftest import surface_interactions
 
 
 def primary_hits(scene):
@@ -94,10 +95,7 @@ def throughput(lanes: int, runs: int):
 
     uv, jac = _plane_footprints(lanes)
     data = np.repeat(_checker(1024, 16), 3, axis=2)
-    si = dr.zeros(mi.SurfaceInteraction3f, lanes)
-    si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
-    si.duv_dx = mi.Vector2f(jac[:, 0], jac[:, 1])
-    si.duv_dy = mi.Vector2f(jac[:, 2], jac[:, 3])
+    si = surface_interactions(uv.astype(np.float32), jac.astype(np.float32))
     dr.eval(si)
 
     methods = [("bitmap:bilinear", {"type": "bitmap", "filter_type": "bilinear"})]
@@ -153,7 +151,6 @@ def _brute(data, uv, M, alpha=2.0, rec=1.0):
 
 def pyramid_error_table(samples: int = 40, seed: int = 1):
     """RMS / max error of default-clamped EWA vs unclamped level-0 EWA."""
-    import drjit as dr
     import mitsuba as mi
 
     data = _checker()
@@ -174,10 +171,7 @@ def pyramid_error_table(samples: int = 40, seed: int = 1):
                 J = M / (0.5 * size)
                 jac.append([J[0, 0], J[1, 0], J[0, 1], J[1, 1]])
             jac = np.array(jac)
-            si = dr.zeros(mi.SurfaceInteraction3f, samples)
-            si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
-            si.duv_dx = mi.Vector2f(jac[:, 0], jac[:, 1])
-            si.duv_dy = mi.Vector2f(jac[:, 2], jac[:, 3])
+            si = surface_interactions(uv.astype(np.float32), jac.astype(np.float32))
             got = np.array(tex.eval(si))[0]
             ref = np.array([_brute(data, u, M) for u, M in zip(uv, Ms)])
             err = got - ref

@@ -123,7 +123,9 @@ def _jit():
     return dr.is_jit_v(mi.Float)
 
 
-def _si(uv, jac, i=None):
+def surface_interactions(uv, jac, i=None):
+    """Interactions at uv (N, 2) with partials J (N, 4) = (du/dx, dv/dx,
+    du/dy, dv/dy): all N at once, or lookup ``i`` alone (scalar variants)."""
     import drjit as dr
     import mitsuba as mi
     if i is None:
@@ -144,17 +146,17 @@ def evaluate(tex, uv, jac, method: str = "eval") -> np.ndarray:
     scalar variants one Python call per lookup."""
     fn = getattr(tex, method)
     if _jit():
-        out = np.array(fn(_si(uv, jac)), dtype=np.float64)
+        out = np.array(fn(surface_interactions(uv, jac)), dtype=np.float64)
         return out.T if out.ndim == 2 else out[:, None]
-    return np.array([np.atleast_1d(np.array(fn(_si(uv, jac, i)), dtype=np.float64))
+    return np.array([np.atleast_1d(np.array(fn(surface_interactions(uv, jac, i)), dtype=np.float64))
                      for i in range(uv.shape[0])])
 
 
 def footprint_counts(tex, uv, jac) -> np.ndarray:
     """Texels the lookup visited (``footprint_info``'s fourth value), (N,)."""
     if _jit():
-        return np.array(tex.footprint_info(_si(uv, jac))[3], dtype=np.float64)
-    return np.array([float(tex.footprint_info(_si(uv, jac, i))[3])
+        return np.array(tex.footprint_info(surface_interactions(uv, jac))[3], dtype=np.float64)
+    return np.array([float(tex.footprint_info(surface_interactions(uv, jac, i))[3])
                      for i in range(uv.shape[0])])
 
 

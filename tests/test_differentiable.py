@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mi_ellipse.pyramid import Pyramid, pack_levels_jit
+from mi_ellipse.selftest import surface_interactions
 from test_ewa import brute_force_weights, random_footprints
 
 FOOTPRINT_FILTERS = ["ewa", "trilinear", "anisotropic"]
@@ -28,12 +29,7 @@ def _texture(data, filter_type="ewa", **kw):
 
 
 def _si(uv, jac):
-    uv, jac = np.asarray(uv, np.float32), np.asarray(jac, np.float32)
-    si = dr.zeros(mi.SurfaceInteraction3f, uv.shape[0])
-    si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
-    si.duv_dx = mi.Vector2f(jac[:, 0], jac[:, 1])
-    si.duv_dy = mi.Vector2f(jac[:, 2], jac[:, 3])
-    return si
+    return surface_interactions(np.asarray(uv, np.float32), np.asarray(jac, np.float32))
 
 
 def _loss(tex, si, coef):

@@ -26,6 +26,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from mi_ellipse.selftest import (SPECIAL_VALUES, TEXTURES, adversarial_lookups, check_lookups,
                                  documented_bound, evaluate)
+from lookup_utils import footprint_info as lookup_footprint_info
 
 pytestmark = pytest.mark.stability
 
@@ -159,22 +160,13 @@ def test04_footprints_at_level_boundaries(variant_llvm_ad_rgb, shape):
         uvs = np.repeat(uv, 3, 0)
         _check(tex, data, uvs, jac)
         out = evaluate(tex, uvs, jac, "eval_1")[:, 0]
-        _, _, level, _ = [np.array(v) for v in tex.footprint_info(
-            _si(uvs, jac))]
+        level = lookup_footprint_info(tex, uvs, jac)[2]
         assert abs(level[1] - k) < 1e-4 and level[0] <= level[1] <= level[2], (k, level)
         assert np.ptp(out) < 1e-3, (k, out)
     # Beyond the top: exactly the mean.
     jac = np.array([[m * 2.0 ** (top + 3) / (r * w), 0, 0, m * 2.0 ** (top + 3) / (r * h)]],
                    np.float32)
     assert evaluate(tex, uv, jac, "eval_1")[0, 0] == tex.pyramid.levels[-1][0, 0, 0]
-
-
-def _si(uv, jac):
-    si = dr.zeros(mi.SurfaceInteraction3f, uv.shape[0])
-    si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
-    si.duv_dx = mi.Vector2f(jac[:, 0], jac[:, 1])
-    si.duv_dy = mi.Vector2f(jac[:, 2], jac[:, 3])
-    return si
 
 
 @pytest.mark.parametrize("wrap_mode", WRAPS)
