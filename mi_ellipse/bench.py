@@ -32,7 +32,6 @@ the equal-error speed-up, the targets of issue 5) and ``accuracy_vs_time.png``.
 from __future__ import annotations
 
 import datetime
-import gc
 import json
 import os
 import platform
@@ -49,16 +48,11 @@ from .metrics import equal_error, flip, pareto_front, rmse
 from .reference import BOX, ReferenceSpec, gaussian_name, get_reference
 from .oiio_peer import METHOD as PEER_METHOD
 from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneError, SceneFile,
-                     builtin_twin, load_scene, plugins_available, render_timed)
+                     builtin_twin, load_scene, plugins_available, release_scenes, render_timed)
 
 __all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "run_bench", "root_message",
-           "release_scenes",
-           "DEFAULT_RADIUS", "DEFAULT_ALPHA", "SETTING_KEYS"]
+           "release_scenes", "SETTING_KEYS"]
 
-#: ``radius``/``alpha`` of the Gaussian reference when a scene does not set them
-#: (ellipse_bitmap's defaults; these copies only serve scenes without it).
-DEFAULT_RADIUS = 0.8
-DEFAULT_ALPHA = 2.0
 #: The ellipse_bitmap settings the benchmark varies (scene ``<default>`` names).
 SETTING_KEYS = ("radius", "max_eccentricity", "max_minor_texels")
 REPEATS = 3  # timed renders per point, after one warm-up render
@@ -173,9 +167,11 @@ def _settings_of(scene: SceneFile, params: Mapping[str, str], method: Method) ->
 
 def _gaussian_of(scene: SceneFile, params: Mapping[str, str], settings: Mapping[str, float]
                  ) -> str:
+    # (ellipse_bitmap's defaults where the scene sets none)
+    from .plugins.ellipse_bitmap import DEFAULTS
     values = {**scene.defaults, **params}
-    radius = settings.get("radius", float(values.get("radius", DEFAULT_RADIUS)))
-    alpha = float(values.get("alpha", DEFAULT_ALPHA))
+    radius = settings.get("radius", float(values.get("radius", DEFAULTS["radius"])))
+    alpha = float(values.get("alpha", DEFAULTS["alpha"]))
     return gaussian_name(radius, alpha)
 
 
@@ -250,16 +246,6 @@ def root_message(e: BaseException) -> str:
     while e.__cause__ is not None:
         e = e.__cause__
     return f"{type(e).__name__}: {e}"
-
-
-def release_scenes() -> None:
-    """Collect unreachable scenes now, before the next one loads: a scene kept
-    alive by a reference cycle (Python plugins make them) would still take part
-    in every scene's emitter dispatch and change the kernels being timed.
-    Callers drop their own references first (``del scene``)."""
-    import drjit as dr
-    gc.collect()
-    dr.sync_thread()
 
 
 def methods_of(plan: Plan, scene: SceneFile, only: Optional[Sequence[Method]] = None,

@@ -24,7 +24,6 @@ halves estimates the RMSE of their mean against the limit
 """
 from __future__ import annotations
 
-import gc
 import hashlib
 import json
 import math
@@ -37,7 +36,7 @@ from typing import Dict, Mapping, Optional, Tuple
 import numpy as np
 
 from .metrics import rmse
-from .scenes import SceneFile, builtin_twin, load_scene, supersampled
+from .scenes import SceneFile, builtin_twin, load_scene, release_scenes, supersampled
 
 __all__ = ["ReferenceSpec", "Reference", "get_reference", "box_downsample",
            "gaussian_downsample", "gaussian_kernel", "gaussian_name", "default_cache_dir", "BOX"]
@@ -218,7 +217,6 @@ def get_reference(scene: SceneFile, params: Mapping[str, str] = {},
     halves), keyed by the rewritten scene, its parameters, ``spec``, the variant,
     Mitsuba's version and the texture files' contents.
     """
-    import drjit as dr
     import mitsuba as mi
     from .textures import ensure_scene_textures
     from .images import read_exr, write_exr
@@ -254,8 +252,7 @@ def get_reference(scene: SceneFile, params: Mapping[str, str] = {},
         bar.update(1)
     bar.close()
     del sc
-    gc.collect()  # an unreachable scene's emitters would still join every dispatch
-    dr.sync_thread()
+    release_scenes()
     seconds = time.perf_counter() - t0
     half = passes // 2
     ref = Reference((acc[0] / half).astype(np.float32), (acc[1] / half).astype(np.float32),

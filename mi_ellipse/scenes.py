@@ -12,6 +12,7 @@ scene: the film ``k``× larger in each axis with a box pixel filter.
 from __future__ import annotations
 
 import copy
+import gc
 import re
 import time
 import xml.etree.ElementTree as ET
@@ -24,7 +25,7 @@ import numpy as np
 __all__ = [
     "ELLIPSE_TEXTURE", "ELLIPSE_INTEGRATOR", "BUILTIN_FILTERS", "ELLIPSE_FILTERS",
     "SceneFile", "SceneError", "builtin_twin", "supersampled", "load_scene",
-    "render_timed", "filter_times", "plugins_available", "repo_scene",
+    "render_timed", "filter_times", "release_scenes", "plugins_available", "repo_scene",
 ]
 
 ELLIPSE_TEXTURE = "ellipse_bitmap"
@@ -276,6 +277,16 @@ def load_scene(scene: SceneFile, params: Mapping[str, str] = {}):
     text = SceneFile(path=scene.path, tree=copy.deepcopy(scene.tree), name=scene.name)
     _absolute_filenames(text)
     return mi.load_string(text.to_xml(), **kwargs)
+
+
+def release_scenes() -> None:
+    """Collect unreachable scenes now, before the next one loads: a scene kept
+    alive by a reference cycle (Python plugins make them) would still take part
+    in every scene's emitter dispatch and change the kernels being timed.
+    Callers drop their own references first (``del scene``)."""
+    import drjit as dr
+    gc.collect()
+    dr.sync_thread()
 
 
 def render_timed(scene, spp: int, seeds: Sequence[int], warmup: bool = True

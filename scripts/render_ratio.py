@@ -25,9 +25,8 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     import mi_ellipse
     mi_ellipse.register()
-    from mi_ellipse.bench import release_scenes
     from mi_ellipse.plugins.ellipse_path import footprint_textures
-    from mi_ellipse.scenes import SceneFile, filter_times, load_scene
+    from mi_ellipse.scenes import SceneFile, filter_times, load_scene, release_scenes
 
     sf = SceneFile.read(ROOT / "scenes" / "plane.xml")
     for res in args.res.split(","):
