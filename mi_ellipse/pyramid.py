@@ -176,7 +176,7 @@ def _box_taps(n_fine: int, n_coarse: int):
 def downsample(level: np.ndarray, w: int, h: int) -> np.ndarray:
     """Reduce a (H, W, C) level to (h, w, C) with the fractional box filter."""
     H, W, _ = level.shape
-    x = level.astype(np.float64)
+    x = np.asarray(level, dtype=np.float64)  # (no copy of a float64 level)
     if W != w:
         idx, wgt = _box_taps(W, w)
         x = sum(x[:, idx[:, t], :] * wgt[None, :, t, None] for t in range(idx.shape[1]))
@@ -277,21 +277,18 @@ class Pyramid:
         self.height, self.width, self.source_channels = texels.shape
         self.channels = 1 if self.source_channels == 1 else 4
         self.flat_jit = flat_jit
+        self.sizes = level_sizes(self.width, self.height)
+        self._set_offsets()
         if flat_jit is not None:
-            self.sizes = level_sizes(self.width, self.height)
-            self._set_offsets()
             self._levels, self._flat = None, None
             return
         if levels is None:
             levels = build_levels(texels)
-        expected = level_sizes(self.width, self.height)
         got = [(lv.shape[1], lv.shape[0]) for lv in levels]
-        if got != expected or any(lv.shape[2] != self.source_channels for lv in levels):
-            raise ValueError(f"Pyramid: levels must have sizes {expected} and "
+        if got != self.sizes or any(lv.shape[2] != self.source_channels for lv in levels):
+            raise ValueError(f"Pyramid: levels must have sizes {self.sizes} and "
                              f"{self.source_channels} channels, got {got}")
         self._levels = [np.asarray(lv, dtype=np.float32) for lv in levels]
-        self.sizes = [(lv.shape[1], lv.shape[0]) for lv in self._levels]
-        self._set_offsets()
         flat = np.zeros((self._counts.sum(), self.channels), dtype=np.float32)
         for lv, off in zip(self._levels, self.offsets):
             n = lv.shape[0] * lv.shape[1]
