@@ -113,10 +113,7 @@ class Plan:
             plan = replace(plan, builtin_spp=cap(plan.builtin_spp), ours_spp=cap(plan.ours_spp),
                            sweeps=tuple((f, k, v, cap(s)) for f, k, v, s in plan.sweeps))
         if ref_spp is not None:
-            k = plan.reference.supersample
-            while k > 1 and ref_spp < 2 * k * k:
-                k //= 2
-            plan = replace(plan, reference=ReferenceSpec(spp=ref_spp, supersample=k))
+            plan = replace(plan, reference=plan.reference.with_spp(ref_spp))
         return plan
 
 

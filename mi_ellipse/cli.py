@@ -264,13 +264,7 @@ def _cmd_render(args) -> int:
 
 
 def _ref_spec(args, default):
-    from .reference import ReferenceSpec
-    if args.ref_spp is None:
-        return default
-    k = default.supersample
-    while k > 1 and args.ref_spp < 2 * k * k:
-        k //= 2
-    return ReferenceSpec(spp=args.ref_spp, supersample=k)
+    return default if args.ref_spp is None else default.with_spp(args.ref_spp)
 
 
 def _cmd_compare(args) -> int:

@@ -23,7 +23,7 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .bench import (PEER_METHOD, PEER_TIMING, Method, _gaussian_of, _settings_of, measure,
-                    measure_peer, peer_fields, release_scenes, scene_for)
+                    measure_peer, peer_fields, peer_runs, release_scenes, scene_for)
 from .metrics import flip_map
 from .reference import BOX, ReferenceSpec, get_reference
 from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
@@ -72,11 +72,9 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
              if (Method(f"bitmap:{ft}"), s) not in runs]  # plane_builtin.xml: no repeats
     runs += [(Method(name), 1) for name in peers]
     if peers:
-        from .oiio_peer import MISSING, applies, available
-        if not available():
-            raise SceneError(MISSING)
-        if applies(sf):
-            raise SceneError(applies(sf))
+        why = peer_runs(sf)[1]
+        if why:
+            raise SceneError(why)
     if sf.uses_ellipse:
         missing = plugins_available(sf)
         if missing:

@@ -29,7 +29,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Dict, Mapping, Optional, Tuple
 
@@ -70,6 +70,14 @@ class ReferenceSpec:
             raise ValueError(f"ReferenceSpec: spp={self.spp} must be at least 2·supersample² "
                              f"= {2 * self.supersample ** 2} (two halves of >= 1 sample per "
                              "sub-pixel)")
+
+    def with_spp(self, spp: int) -> "ReferenceSpec":
+        """This spec at ``spp``, the supersampling halved until ``spp`` is
+        at least 2·supersample²."""
+        k = self.supersample
+        while k > 1 and spp < 2 * k * k:
+            k //= 2
+        return replace(self, spp=spp, supersample=k)
 
 
 def gaussian_name(radius: float, alpha: float) -> str:
