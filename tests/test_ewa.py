@@ -112,11 +112,13 @@ def level_colour_texture(size=64):
 
 def jacobian(major, minor, angle, size=64, radius=0.5):
     """J (per pixel, uv units) whose footprint ellipse has these semi-axes
-    (level-0 texels) with the major axis at ``angle``."""
+    (level-0 texels) with the major axis at ``angle``, on a ``size``² (or
+    ``size = (width, height)``) texture."""
+    w, h = (size, size) if np.isscalar(size) else size
     c, s = np.cos(angle), np.sin(angle)
     R = np.array([[c, -s], [s, c]])
-    M = R @ np.diag([major, minor]) / (radius * size)
-    return np.array([M[0, 0], M[1, 0], M[0, 1], M[1, 1]])
+    M = R @ np.diag([major, minor]) / radius
+    return np.array([M[0, 0] / w, M[1, 0] / h, M[0, 1] / w, M[1, 1] / h])
 
 
 def test03_level_depends_only_on_minor_radius(variants_rgb):
@@ -289,12 +291,7 @@ def test12_spans_along_rows_and_columns_agree(variant_llvm_ad_rgb, wrap_mode):
     uv = rng.uniform(-0.5, 1.5, (n, 2))
     # Thin ellipses, half longer in x, half in y (major 12, minor 1.5 texels).
     ang = np.where(np.arange(n) % 2 == 0, 0.3, np.pi / 2 - 0.3) + rng.normal(0, 0.2, n)
-    jac = []
-    for a in ang:
-        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-        M = R @ np.diag([12.0, 1.5]) / 0.5
-        jac.append([M[0, 0] / W, M[1, 0] / H, M[0, 1] / W, M[1, 1] / H])
-    jac = np.array(jac)
+    jac = np.array([jacobian(12.0, 1.5, a, (W, H)) for a in ang])
     got = evaluate(tex, uv, jac)
     want = np.array([brute_force(data, u, j, wrap_mode, radius=0.5) for u, j in zip(uv, jac)])
     assert np.abs(got - want).max() <= 1e-4
@@ -380,7 +377,7 @@ def test15_sharp_kernels_on_thin_spans(variant_llvm_ad_rgb, alpha):
         # (majors >= 1 texel: smaller footprints are magnified, bilinear)
         for minor, major in ((0.5, 1.2), (0.55, 6.0), (0.8, 20.0), (1.5, 3.0)) + ((0.37, 8.0),) * 8:
             uv.append(rng.uniform(0, 1, 2))
-            jac.append(jacobian(major, minor, angle, size=1) * np.array([1 / W, 1 / H, 1 / W, 1 / H]))
+            jac.append(jacobian(major, minor, angle, (W, H)))
     uv, jac = np.array(uv), np.array(jac)
     got = evaluate(tex, uv, jac)[:, 0]
     with np.errstate(invalid="ignore"):  # 0 / 0 where no texel centre is inside
