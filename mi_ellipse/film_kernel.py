@@ -1,0 +1,246 @@
+"""Film-matched footprint kernels: the per-sample texture kernel that makes a
+film's own accumulation converge to its reference.
+
+A film with reconstruction filter ``f`` turns samples at positions ``s`` into
+pixels ``P(p) = sum_s f(s - p) L(s) / sum_s f(s - p)``; the converged image is
+``(f * L)(p) / int f``. When every sample of a render lies on one lattice (the
+centres of ``n`` strata per pixel and axis, as ``ellipse_path`` places them),
+a texture looked up with a kernel ``k`` gives ``L(s) = (k * T)(s)``, and the
+pixel becomes the texture against ``sum_j f(s_j) k(y - s_j)``. That equals
+the film's own ``f`` (up to its constant weight sum) for every texture when,
+per axis,
+
+    K(w) D(w) = C F(w),   D(w) = sum_j f(s_j) exp(-i w s_j),   C = D(0) / F(0),
+
+``F``, ``K`` the Fourier transforms of ``f``, ``k``, and ``D`` that of the
+filter sampled on the lattice. For a box film (each sample lands in its own
+pixel only) the solution is the stratum's box; for the tent at one sample per
+pixel it is the tent itself; for Mitsuba's default ``gaussian`` it is a
+cardinal-like kernel (about 1 in the passband, 0.5 at the pixel Nyquist rate,
+zero near one pixel, small negative lobes beyond).
+
+:func:`lattice_kernel` solves this numerically from any filter's ``eval``
+(FFT on a fine grid; ``D`` summed exactly over the lattice), where ``D``
+vanishes it keeps ``K D`` at most ``F`` (those frequencies are ones the film
+itself removes), and truncates the kernel to the shortest support whose
+splat identity holds to :data:`IDENTITY_TOLERANCE`. :class:`AxisTable`
+tabulates it in *stratum units* (the integrator scales the uv partials by the
+stratum size) for a range of Gaussian blurs: a texel's weight is the kernel
+blurred by the texel's own reconstruction (its tent, or its box extent on
+coarser levels) projected onto the screen axis, so that a box kernel's edge
+is integrated over each texel instead of point-sampled.
+
+Pure numpy: the tables are built once per (filter, strata) and uploaded by
+:mod:`mi_ellipse.filters`.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Callable, Tuple
+
+import numpy as np
+
+#: Table resolution in samples per stratum (the lookup interpolates linearly).
+TABLE_STEPS = 32
+#: Rows of the blur family: sigma = 0, 1/16, ..., 1 stratum.
+BLUR_ROWS = 17
+BLUR_MAX = 1.0
+#: Relative RMS error of the splat identity (sum_j f(s_j) k(y - s_j) against
+#: C f(y), over y) that is good enough: the shortest kernel under it is used.
+IDENTITY_TOLERANCE = 1e-2
+#: Longest kernel support (half-width in strata) tried: it bounds the loop.
+MAX_SUPPORT = 3.0
+
+_FINE = 64                        # identity test points per stratum
+_SMOOTHNESS = 1e-3                # weight of the kernel's curvature penalty
+_SQRT2 = math.sqrt(2.0)
+
+
+def lattice_offset(n: int) -> float:
+    """Offset (in strata) of the stratum-centre lattice from the pixel
+    centre: 0 for odd ``n``, 1/2 for even ``n``."""
+    return 0.0 if n % 2 else 0.5
+
+
+def _filter_in_strata(f: Callable[[np.ndarray], np.ndarray], radius: float, n: int):
+    """``f`` (pixel units, support ``radius``) as a function of stratum
+    units, from one dense tabulation of ``f`` (its ``eval`` is called once)."""
+    xs = np.linspace(-radius, radius, 8193)
+    fs = np.asarray(f(xs), np.float64)
+    if not np.all(np.isfinite(fs)):
+        raise ValueError("film kernel: the reconstruction filter's eval() returned "
+                         "NaN or infinite values")
+
+    def g(u):
+        return np.interp(np.asarray(u, np.float64) / n, xs, fs, left=0.0, right=0.0)
+    return g
+
+
+def _identity_system(g, radius_u: float, c: float, support: float):
+    """The splat identity as a linear system in the kernel's node values.
+
+    The kernel is symmetric, piecewise linear on nodes ``i / TABLE_STEPS``
+    (``|u| < support``; zero at ``support``); row y of ``A k`` is
+    ``sum_j g(s_j) k(y - s_j)`` on a fine grid of y, ``b`` the target
+    ``C g(y)`` with ``C = sum_j g(s_j) / int g``."""
+    h = 1.0 / TABLE_STEPS
+    m = int(round(support / h))
+    lattice = np.arange(-math.ceil(radius_u) - 2, math.ceil(radius_u) + 3) + c
+    weights = g(lattice)
+    lattice, weights = lattice[weights != 0], weights[weights != 0]
+    ys = np.arange(-(radius_u + support + 1.0), radius_u + support + 1.0 + 1e-9,
+                   1.0 / _FINE)
+    A = np.zeros((len(ys), m))
+    for sj, wj in zip(lattice, weights):
+        t = np.abs(ys - sj) / h
+        i = np.floor(t).astype(np.int64)
+        frac = t - i
+        for idx, wt in ((i, 1.0 - frac), (i + 1, frac)):
+            ok = idx < m
+            np.add.at(A, (np.nonzero(ok)[0], idx[ok]), wj * wt[ok])
+    fine = np.arange(-radius_u - 1.0, radius_u + 1.0, 1.0 / (4 * _FINE))
+    C = float(np.sum(weights)) / (float(np.sum(g(fine))) / (4 * _FINE))
+    return A, C * g(ys), m
+
+
+def _solve(g, radius_u: float, c: float, support: float):
+    """Least-squares kernel of half-width ``support`` (strata): returns (u,
+    k, relative RMS error of the identity)."""
+    A, b, m = _identity_system(g, radius_u, c, support)
+    # A light second-difference penalty: where the identity leaves the
+    # kernel free (frequencies the lattice cannot see) it stays smooth.
+    second = np.zeros((m, m))
+    for i in range(m):
+        for o, v in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+            if abs(i + o) < m:
+                second[i, abs(i + o)] += v
+    rms_b = np.linalg.norm(b) / math.sqrt(len(b))
+    penalty = _SMOOTHNESS * rms_b * math.sqrt(len(b) / m)
+    k = np.linalg.lstsq(np.vstack([A, penalty * second]),
+                        np.concatenate([b, np.zeros(m)]), rcond=None)[0]
+    err = float(np.sqrt(np.mean((A @ k - b) ** 2) / np.mean(b ** 2)))
+    h = 1.0 / TABLE_STEPS
+    u = np.arange(-m, m + 1) * h
+    k_full = np.concatenate([[0.0], k[:0:-1], k, [0.0]])  # k(+-support) = 0
+    return u, k_full / (np.sum(k_full) * h), err
+
+
+def lattice_kernel(f: Callable[[np.ndarray], np.ndarray], radius: float, n: int,
+                   is_box: bool = False) -> Tuple[np.ndarray, np.ndarray, float, float]:
+    """The per-sample kernel for the film filter ``f`` (vectorised, pixel
+    units, support ``radius`` pixels) and ``n`` strata per pixel along the
+    axis: the least-squares solution of the splat identity among kernels of
+    half-width 1/2, 1, ..., MAX_SUPPORT strata, the shortest whose error is
+    under :data:`IDENTITY_TOLERANCE` (else the longest).
+
+    Returns ``(u, k, support, error)``: ``k`` at the stratum positions ``u``
+    (step 1/TABLE_STEPS), unit integral; its half-width in strata; the
+    relative RMS error of its splat identity."""
+    if n < 1:
+        raise ValueError(f"lattice_kernel(): n must be >= 1, got {n}")
+    if is_box:
+        # The film splats a sample into its own pixel only: the stratum box.
+        return _box_kernel()
+    g = _filter_in_strata(f, radius, n)
+    best = None
+    for support in np.arange(0.5, MAX_SUPPORT + 1e-9, 0.5):
+        u, k, err = _solve(g, radius * n, lattice_offset(n), float(support))
+        best = (u, k, float(support), err)
+        if err <= IDENTITY_TOLERANCE:
+            break
+    return best
+
+
+def _box_kernel():
+    h = 1.0 / TABLE_STEPS
+    u = np.arange(-TABLE_STEPS, TABLE_STEPS + 1) * h
+    k = np.where(np.abs(u) < 0.5, 1.0, np.where(np.abs(u) == 0.5, 0.5, 0.0))
+    return u, k, 0.5, 0.0
+
+
+def blurred(u: np.ndarray, k: np.ndarray, sigma: float, is_box: bool,
+            grid: np.ndarray) -> np.ndarray:
+    """``k`` convolved with a unit-area Gaussian of std ``sigma`` (strata),
+    evaluated on ``grid``. The box is done in closed form (erf)."""
+    if is_box:
+        if sigma <= 0:
+            return np.where(np.abs(grid) < 0.5, 1.0, np.where(np.abs(grid) == 0.5, 0.5, 0.0))
+        from math import erf
+        e = np.vectorize(erf)
+        s = sigma * _SQRT2
+        return 0.5 * (e((grid + 0.5) / s) - e((grid - 0.5) / s))
+    h = u[1] - u[0]
+    if sigma > 0:
+        m = int(math.ceil(4 * sigma / h))
+        x = np.arange(-m, m + 1) * h
+        g = np.exp(-0.5 * (x / sigma) ** 2)
+        g /= g.sum()
+        pad = np.concatenate([np.zeros(m), k, np.zeros(m)])
+        kb = np.convolve(pad, g, mode="same")
+        ub = np.concatenate([u[0] - h * np.arange(m, 0, -1), u, u[-1] + h * np.arange(1, m + 1)])
+    else:
+        kb, ub = k, u
+    return np.interp(grid, ub, kb, left=0.0, right=0.0)
+
+
+class AxisTable:
+    """One axis of a film kernel, in stratum units, for the lookups:
+    ``values[r, i]`` is the kernel blurred by a Gaussian of std
+    ``r * blur_step`` at ``u = -extent + i * step``.
+
+    ``support`` is the unblurred kernel's half-width; a blur of std sigma
+    widens it to ``support + 3 sigma`` (the loop's bound)."""
+
+    def __init__(self, u, k, support: float, is_box: bool, error: float):
+        self.support = float(support)
+        self.error = float(error)
+        self.step = 1.0 / TABLE_STEPS
+        self.blur_step = BLUR_MAX / (BLUR_ROWS - 1)
+        self.extent = math.ceil((support + 3.0 * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS
+        grid = np.arange(-self.extent, self.extent + 0.5 * self.step, self.step)
+        self.size = len(grid)
+        rows = [blurred(u, k, r * self.blur_step, is_box, grid) for r in range(BLUR_ROWS)]
+        self.values = np.asarray(rows, np.float32)
+        h = u[1] - u[0]
+        # Negative mass relative to the integral: how far a lookup may leave
+        # the texels' [min, max] (as a film's own negative lobes do).
+        self.negative_mass = float(-np.sum(np.minimum(k, 0.0)) * h / (np.sum(k) * h))
+
+    def eval(self, s, sigma=0.0):
+        """The blurred kernel at ``s`` (numpy, for tests and oracles)."""
+        r = min(int(round(sigma / self.blur_step)), BLUR_ROWS - 1)
+        grid = -self.extent + np.arange(self.size) * self.step
+        return np.interp(s, grid, self.values[r], left=0.0, right=0.0)
+
+
+@lru_cache(maxsize=64)
+def _axis_table_cached(key, f, radius: float, n: int, is_box: bool) -> AxisTable:
+    u, k, support, err = lattice_kernel(f, radius, n, is_box)
+    return AxisTable(u, k, support, is_box, err)
+
+
+def filter_function(rfilter) -> Callable[[np.ndarray], np.ndarray]:
+    """A Mitsuba ``rfilter``'s ``eval`` as a vectorised numpy function."""
+    def f(x):
+        x = np.asarray(x, np.float64)
+        return np.array([float(rfilter.eval(float(v))) for v in x.ravel()]).reshape(x.shape)
+    return f
+
+
+def axis_table(rfilter_eval: Callable[[float], float], radius: float, n: int,
+               is_box: bool, key: str) -> AxisTable:
+    """:class:`AxisTable` of a filter for ``n`` strata per pixel (cached by
+    ``key``, which must identify the filter)."""
+    return _axis_table_cached((key, int(n)), rfilter_eval, float(radius), int(n), bool(is_box))
+
+
+def strata(spp: int) -> Tuple[int, int]:
+    """``spp = nx * ny`` with ``nx >= ny``, closest to square (a prime p:
+    p x 1)."""
+    if spp < 1:
+        raise ValueError(f"strata(): spp must be >= 1, got {spp}")
+    ny = math.isqrt(spp)
+    while spp % ny:
+        ny -= 1
+    return spp // ny, ny
