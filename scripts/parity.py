@@ -1,6 +1,6 @@
 """Max abs difference of ellipse_bitmap nearest/bilinear against Mitsuba's
 bitmap: the cases of tests/test_ellipse_bitmap.py::test03 (which asserts
-<= 1e-5), printed.
+<= 4 float32 ulp of max(|value|, 1)), printed.
 
     python scripts/parity.py [--variant llvm_ad_rgb] [--n 10000]
 """

@@ -38,6 +38,17 @@ def images(tmp_path_factory):
     return paths
 
 
+def _assert_parity(a, b, what=""):
+    """|a - b| <= 4 float32 ulp of max(|a|, 1): <= 4.8e-7 for values in
+    [0, 1], <= 9.6e-7 below 2 (the README's claim; scripts/parity.py
+    measures <= 3 ulp). The two differ only in how the corners are blended
+    (bitmap: the sum of w c; we: the first corner plus weighted
+    differences). Weights off by 2e-6 fail."""
+    ulp = np.spacing(np.maximum(np.abs(a), 1.0).astype(np.float32)).astype(np.float64)
+    err = np.abs(a - b)
+    assert np.all(err <= 4 * ulp), (what, err.max(), (err / ulp).max())
+
+
 def _pair(**kw):
     a = mi.load_dict(dict(type="bitmap", **kw))
     b = mi.load_dict(dict(type="ellipse_bitmap", **kw))
@@ -79,7 +90,7 @@ def test02_register_is_idempotent_and_follows_variant(images):
 @pytest.mark.parametrize("wrap_mode", WRAPS)
 def test03_parity_with_bitmap(variants_rgb, images, image, filter_type, wrap_mode):
     """>= 1e4 random uv inside and far outside [0, 1], with a rotating and
-    scaling to_uv: max abs difference to bitmap <= 1e-5."""
+    scaling to_uv: the README's few ulp (see _assert_parity)."""
     # (crc32, not hash(): Python salts string hashes per process)
     rng = np.random.default_rng(zlib.crc32(f"{image} {filter_type} {wrap_mode}".encode()))
     to_uv = mi.ScalarTransform4f().rotate([0, 0, 1], 33).scale([2.5, 1.5, 1])
@@ -89,7 +100,7 @@ def test03_parity_with_bitmap(variants_rgb, images, image, filter_type, wrap_mod
     for method in ["eval", "eval_1"] + (["eval_3"] if "rgb" in image else []):
         va, vb = evaluate(a, uv, method=method), evaluate(b, uv, method=method)
         assert np.all(np.isfinite(vb))
-        assert np.max(np.abs(va - vb)) <= 1e-5, method
+        _assert_parity(va, vb, method)
 
 
 def test04_parity_of_mean_and_tensor_input(variants_rgb):
@@ -101,7 +112,7 @@ def test04_parity_of_mean_and_tensor_input(variants_rgb):
     assert list(a.resolution()) == list(b.resolution()) == [17, 13]
     assert b.is_spatially_varying()
     uv = rng.uniform(-3, 3, (2000, 2))
-    assert np.max(np.abs(evaluate(a, uv) - evaluate(b, uv))) <= 1e-5
+    _assert_parity(evaluate(a, uv), evaluate(b, uv))
 
 
 def _box_reference(fine, w, h):
