@@ -154,3 +154,34 @@ def level_covariance(e: Ellipse, sx, sy, reconstruction):
     syy = dr.fma(ay, ay, dr.fma(by, by, reconstruction))
     sxy = dr.fma(ax, ay, bx * by)
     return sxx, sxy, syy
+
+
+def clamped_maps(a: mi.Vector2f, b: mi.Vector2f, e: Ellipse):
+    """The screen->texel map ``J = [a b]`` with its singular values replaced
+    by ``e``'s (semi-axes after :func:`clamp_eccentricity`), and its inverse.
+
+    ``J = sum_i s_i u_i v_i^T`` (SVD); the texel-space directions ``u_i`` are
+    ``e``'s axes, the screen-space ones ``v_1 = J^T u_1 / s_1`` and ``v_2``
+    its perpendicular with the orientation of ``det J``. The clamped map
+    keeps both directions and changes only the minor singular value, so it
+    is defined for rank-1 Jacobians too. Returns ``(J', M)`` with ``M =
+    J'^-1`` (screen per texel), each as ``((m00, m01), (m10, m11))``."""
+    c, s = e.cos, e.sin
+    inv_major = dr.rcp(dr.maximum(e.major, 1e-30))
+    v1x = (a.x * c + a.y * s) * inv_major
+    v1y = (b.x * c + b.y * s) * inv_major
+    norm = dr.sqrt(dr.fma(v1x, v1x, v1y * v1y))
+    ok = norm > 0
+    inv_norm = dr.rcp(dr.select(ok, norm, 1.0))
+    v1x = dr.select(ok, v1x * inv_norm, 1.0)
+    v1y = dr.select(ok, v1y * inv_norm, 0.0)
+    sign = dr.select(dr.fma(a.x, b.y, -(b.x * a.y)) < 0, -1.0, 1.0)
+    v2x, v2y = -v1y * sign, v1x * sign
+    u1x, u1y, u2x, u2y = c, s, -s, c
+    s1, s2 = e.major, e.minor
+    fwd = ((s1 * u1x * v1x + s2 * u2x * v2x, s1 * u1x * v1y + s2 * u2x * v2y),
+           (s1 * u1y * v1x + s2 * u2y * v2x, s1 * u1y * v1y + s2 * u2y * v2y))
+    r1, r2 = inv_major, dr.rcp(dr.maximum(s2, 1e-30))
+    inv = ((r1 * v1x * u1x + r2 * v2x * u2x, r1 * v1x * u1y + r2 * v2x * u2y),
+           (r1 * v1y * u1x + r2 * v2y * u2x, r1 * v1y * u1y + r2 * v2y * u2y))
+    return fwd, inv

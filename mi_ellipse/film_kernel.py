@@ -36,16 +36,22 @@ Pure numpy: the tables are built once per (filter, strata) and uploaded by
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from typing import Callable, Tuple
 
 import numpy as np
 
 #: Table resolution in samples per stratum (the lookup interpolates linearly).
-TABLE_STEPS = 32
-#: Rows of the blur family: sigma = 0, 1/16, ..., 1 stratum.
-BLUR_ROWS = 17
+TABLE_STEPS = 64
+#: Rows of the blur family: sigma = BLUR_MAX (r / (BLUR_ROWS - 1))^2 strata,
+#: fine where a box kernel's edge needs it (small blurs).
+BLUR_ROWS = 33
 BLUR_MAX = 1.0
+
+
+def blur_row(sigma):
+    """The row of the blur family nearest to ``sigma`` (float, numpy or
+    Dr.Jit; not clamped)."""
+    return (sigma * (1.0 / BLUR_MAX)) ** 0.5 * (BLUR_ROWS - 1)
 #: Relative RMS error of the splat identity (sum_j f(s_j) k(y - s_j) against
 #: C f(y), over y) that is good enough: the shortest kernel under it is used.
 IDENTITY_TOLERANCE = 1e-2
@@ -187,7 +193,7 @@ def blurred(u: np.ndarray, k: np.ndarray, sigma: float, is_box: bool,
 class AxisTable:
     """One axis of a film kernel, in stratum units, for the lookups:
     ``values[r, i]`` is the kernel blurred by a Gaussian of std
-    ``r * blur_step`` at ``u = -extent + i * step``.
+    ``blurs[r]`` at ``u = -extent + i * step``.
 
     ``support`` is the unblurred kernel's half-width; a blur of std sigma
     widens it to ``support + 3 sigma`` (the loop's bound)."""
@@ -196,11 +202,11 @@ class AxisTable:
         self.support = float(support)
         self.error = float(error)
         self.step = 1.0 / TABLE_STEPS
-        self.blur_step = BLUR_MAX / (BLUR_ROWS - 1)
+        self.blurs = BLUR_MAX * (np.arange(BLUR_ROWS) / (BLUR_ROWS - 1)) ** 2
         self.extent = math.ceil((support + 3.0 * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS
         grid = np.arange(-self.extent, self.extent + 0.5 * self.step, self.step)
         self.size = len(grid)
-        rows = [blurred(u, k, r * self.blur_step, is_box, grid) for r in range(BLUR_ROWS)]
+        rows = [blurred(u, k, sigma, is_box, grid) for sigma in self.blurs]
         self.values = np.asarray(rows, np.float32)
         h = u[1] - u[0]
         # Negative mass relative to the integral: how far a lookup may leave
@@ -209,21 +215,24 @@ class AxisTable:
 
     def eval(self, s, sigma=0.0):
         """The blurred kernel at ``s`` (numpy, for tests and oracles)."""
-        r = min(int(round(sigma / self.blur_step)), BLUR_ROWS - 1)
+        r = min(int(round(float(blur_row(sigma)))), BLUR_ROWS - 1)
         grid = -self.extent + np.arange(self.size) * self.step
         return np.interp(s, grid, self.values[r], left=0.0, right=0.0)
 
 
-@lru_cache(maxsize=64)
-def _axis_table_cached(key, f, radius: float, n: int, is_box: bool) -> AxisTable:
-    u, k, support, err = lattice_kernel(f, radius, n, is_box)
-    return AxisTable(u, k, support, is_box, err)
+_TABLES: dict = {}   # (filter key, radius, n, is_box) -> AxisTable
 
 
 def filter_function(rfilter) -> Callable[[np.ndarray], np.ndarray]:
     """A Mitsuba ``rfilter``'s ``eval`` as a vectorised numpy function."""
+    import drjit as dr
+    import mitsuba as mi
+
     def f(x):
         x = np.asarray(x, np.float64)
+        if dr.is_jit_v(mi.Float):  # one vectorised call
+            return np.array(rfilter.eval(mi.Float(x.ravel().astype(np.float32))),
+                            np.float64).reshape(x.shape)
         return np.array([float(rfilter.eval(float(v))) for v in x.ravel()]).reshape(x.shape)
     return f
 
@@ -232,7 +241,11 @@ def axis_table(rfilter_eval: Callable[[float], float], radius: float, n: int,
                is_box: bool, key: str) -> AxisTable:
     """:class:`AxisTable` of a filter for ``n`` strata per pixel (cached by
     ``key``, which must identify the filter)."""
-    return _axis_table_cached((key, int(n)), rfilter_eval, float(radius), int(n), bool(is_box))
+    k = (key, float(radius), int(n), bool(is_box))
+    if k not in _TABLES:
+        u, kern, support, err = lattice_kernel(rfilter_eval, radius, int(n), is_box)
+        _TABLES[k] = AxisTable(u, kern, support, is_box, err)
+    return _TABLES[k]
 
 
 def strata(spp: int) -> Tuple[int, int]:
@@ -244,3 +257,41 @@ def strata(spp: int) -> Tuple[int, int]:
     while spp % ny:
         ny -= 1
     return spp // ny, ny
+
+
+class FilmKernel:
+    """The two axes of a film-matched kernel for ``nx`` x ``ny`` strata, as
+    the lookups read it: ``tables`` (x, y) and one flat float32 buffer of
+    both (``flat``, x rows first). ``name`` says what it came from."""
+
+    def __init__(self, x: AxisTable, y: AxisTable, name: str):
+        self.tables = (x, y)
+        self.name = name
+        self.flat = np.concatenate([x.values.ravel(), y.values.ravel()]).astype(np.float32)
+        self.y_offset = x.values.size
+        self.negative_mass = max(x.negative_mass, y.negative_mass)
+        self._jit = None
+
+    def buffer(self, float_type):
+        """The flat tables as ``float_type`` (uploaded once per variant)."""
+        if self._jit is None or type(self._jit) is not float_type:
+            self._jit = float_type(self.flat)
+        return self._jit
+
+    def __repr__(self):
+        x, y = self.tables
+        return (f"FilmKernel[{self.name}, support={x.support:g} x {y.support:g} strata, "
+                f"identity error={max(x.error, y.error):.1e}]")
+
+
+def film_kernel(rfilter, nx: int = 1, ny: int = 1) -> FilmKernel:
+    """The :class:`FilmKernel` of a Mitsuba ``rfilter`` (anything with
+    ``eval``, ``radius`` and ``is_box_filter``) for ``nx`` x ``ny`` strata."""
+    key = str(rfilter)
+    is_box = bool(rfilter.is_box_filter())
+    f = filter_function(rfilter)
+    radius = float(rfilter.radius())
+    tx = axis_table(f, radius, nx, is_box, key)
+    ty = axis_table(f, radius, ny, is_box, key)
+    name = key.split("[")[0].strip() or "filter"
+    return FilmKernel(tx, ty, f"{name} {nx}x{ny}")

@@ -19,7 +19,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .ellipse import Ellipse, clamp_eccentricity, level_covariance, level_of, logical_not as _not
+from .ellipse import (Ellipse, clamp_eccentricity, clamped_maps, level_covariance, level_of,
+                      logical_not as _not)
+from .film_kernel import BLUR_MAX, BLUR_ROWS, TABLE_STEPS
 
 WRAP_MODES = ("repeat", "mirror", "clamp")
 
@@ -536,6 +538,199 @@ class Lookups:
             return self.zero(), mi.UInt32(0)
 
         value, count = self.branch(run, levels, no_levels, (uv, e.major, e.minor, e.cos, e.sin, l0, t))
+        value = self.branch(magnify, lambda uv, v: self.bilinear(uv, True), lambda uv, v: v,
+                            (uv, value))
+        value = dr.select(at_top, self.coarsest(at_top), value)
+        level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
+        count = dr.select(run, count, dr.select(magnify, 4, 1))
+        return value, level, count
+
+    # ------------------------------------------------- film-matched kernel
+    def _kernel_at(self, buf, x, extent, size, base):
+        """A film kernel table row (from ``base``) at ``x`` strata, linear
+        interpolation; 0 outside the table."""
+        pos = (x + extent) * float(TABLE_STEPS)
+        inside = (pos >= 0.0) & (pos <= float(size - 1))
+        pos = dr.clip(pos, 0.0, float(size - 1))
+        i = dr.minimum(dr.floor(pos), float(size - 2))
+        frac = pos - i
+        idx = base + mi.UInt32(i)
+        if not _is_jit():
+            if not inside:
+                return 0.0
+            k0, k1 = float(buf[int(idx)]), float(buf[int(idx) + 1])
+            return (k1 - k0) * frac + k0
+        k0 = dr.gather(mi.Float, buf, idx, inside)
+        k1 = dr.gather(mi.Float, buf, idx + 1, inside)
+        return dr.select(inside, dr.fma(k1 - k0, frac, k0), 0.0)
+
+    def film_level(self, uv, fwd, inv, lvl, kernel, active):
+        """Film-kernel average of the texels of level ``lvl``: texel ``d``
+        (offset from the centre, level texels) weighs ``kx(s_x) ky(s_y)``,
+        ``s = M d`` its screen offset in strata, each axis's kernel blurred
+        by the texel's own reconstruction projected onto that axis (its
+        tent at level 0, the extent of its box on coarser levels, which
+        already average their area). Only the texels of the kernel's
+        support (a parallelogram) are visited, by spans along its longer
+        extent. Returns (reference texel, weighted sum of differences to it,
+        weight sum, texels visited)."""
+        table = self.level_table(lvl)
+        width, height, offset, inv_w, inv_h = table
+        kx_tab, ky_tab = kernel.tables
+        buf = kernel.buffer(mi.Float) if _is_jit() else kernel.flat
+        # Maps at this level: texel sizes grow by w0 / width per axis.
+        sx, sy = width / self.w0, height / self.h0
+        (f00, f01), (f10, f11) = fwd
+        f00, f01, f10, f11 = f00 * sx, f01 * sx, f10 * sy, f11 * sy
+        (m00, m01), (m10, m11) = inv
+        m00, m10, m01, m11 = m00 / sx, m10 / sx, m01 / sy, m11 / sy
+        # Reconstruction variance of a texel (texel^2): the tent of the
+        # bilinear interpolant at level 0, the box of its extent above.
+        var = dr.select(lvl == 0, 1.0 / 6.0, 1.0 / 12.0) if not isinstance(lvl, int) else (
+            1.0 / 6.0 if lvl == 0 else 1.0 / 12.0)
+        blur_x = dr.sqrt(var * dr.fma(m00, m00, m01 * m01))
+        blur_y = dr.sqrt(var * dr.fma(m10, m10, m11 * m11))
+        row_x = mi.UInt32(dr.minimum(dr.round(dr.sqrt(blur_x * (1.0 / BLUR_MAX))
+                                              * (BLUR_ROWS - 1)), BLUR_ROWS - 1))
+        row_y = mi.UInt32(dr.minimum(dr.round(dr.sqrt(blur_y * (1.0 / BLUR_MAX))
+                                              * (BLUR_ROWS - 1)), BLUR_ROWS - 1))
+        base_x = row_x * kx_tab.size
+        base_y = kernel.y_offset + row_y * ky_tab.size
+        rx = dr.minimum(kx_tab.support + 3.0 * blur_x, kx_tab.extent)
+        ry = dr.minimum(ky_tab.support + 3.0 * blur_y, ky_tab.extent)
+        # Half-extents of the support's bounding box (level texels).
+        ex = dr.fma(dr.abs(f00), rx, dr.abs(f01) * ry)
+        ey = dr.fma(dr.abs(f10), rx, dr.abs(f11) * ry)
+        if self.wrap_mode == "clamp":
+            cx = dr.clip(dr.fma(uv.x, width, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
+            cy = dr.clip(dr.fma(uv.y, height, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
+        else:
+            u = self.periods_off(uv)
+            cx = dr.fma(u.x, width, -0.5)
+            cy = dr.fma(u.y, height, -0.5)
+        # (s, t): span and line axes, spans along the longer extent.
+        along_y = ey > ex
+        cs, ct = dr.select(along_y, cy, cx), dr.select(along_y, cx, cy)
+        es, et = dr.select(along_y, ey, ex), dr.select(along_y, ex, ey)
+        ns, nt = dr.select(along_y, height, width), dr.select(along_y, width, height)
+        inv_ns, inv_nt = dr.select(along_y, inv_h, inv_w), dr.select(along_y, inv_w, inv_h)
+        width_u = mi.UInt32(width)
+        stride_s = dr.select(along_y, width_u, 1)
+        stride_t = dr.select(along_y, 1, width_u)
+        # Screen offset per texel step along s and t: columns of M.
+        msx, msy = dr.select(along_y, m01, m00), dr.select(along_y, m11, m10)
+        mtx, mty = dr.select(along_y, m00, m01), dr.select(along_y, m10, m11)
+
+        def interval(ms, mt, r, dt):
+            # ds with |ms ds + mt dt| <= r (all of it, or none, if ms ~ 0).
+            flat = dr.abs(ms) * es <= 1e-6 * r
+            inv_ms = dr.rcp(dr.select(flat, 1.0, ms))
+            mid = -mt * dt * inv_ms
+            half = r * dr.abs(inv_ms)
+            hit = dr.abs(mt * dt) <= r
+            lo = dr.select(flat, dr.select(hit, -es, 1.0), mid - half)
+            hi = dr.select(flat, dr.select(hit, es, -1.0), mid + half)
+            return lo, hi
+
+        def span(t):
+            dt = t - ct
+            lo1, hi1 = interval(msx, mtx, rx, dt)
+            lo2, hi2 = interval(msy, mty, ry, dt)
+            lo = dr.maximum(dr.maximum(lo1, lo2), -es)
+            hi = dr.minimum(dr.minimum(hi1, hi2), es)
+            return dr.ceil(cs + lo), dr.floor(cs + hi)
+
+        t_start = dr.ceil(ct - et)
+        t_end = dr.floor(ct + et)
+        s_start, s_end = span(t_start)
+        ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
+
+        def body(s, s_end, t, acc, wsum, *count):
+            inside = s <= s_end
+            ds, dt = s - cs, t - ct
+            kx = self._kernel_at(buf, dr.fma(msx, ds, mtx * dt), kx_tab.extent, kx_tab.size,
+                                 base_x)
+            ky = self._kernel_at(buf, dr.fma(msy, ds, mty * dt), ky_tab.extent, ky_tab.size,
+                                 base_y)
+            w = dr.select(inside, kx * ky, 0.0)
+            line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
+            idx = line + mi.UInt32(self.wrap(s, ns, inv_ns)) * stride_s
+            texel = self.gather_index(idx, inside & (w != 0.0))
+            acc = dr.fma(texel - ref, w, acc)
+            wsum = wsum + w
+            if count:
+                count = (count[0] + dr.select(inside, 1, 0),)
+            s = s + 1.0
+            next_line = s > s_end
+            t = dr.select(next_line, t + 1.0, t)
+            s0, s1 = span(t)
+            s = dr.select(next_line, s0, s)
+            s_end = dr.select(next_line, s1, s_end)
+            return (s, s_end, t, acc, wsum) + count
+
+        counting = (mi.UInt32(0),) if self.count_texels else ()
+        state = dr.while_loop(
+            state=(s_start, s_end, t_start, self.zero(), mi.Float(0.0)) + counting,
+            cond=lambda s, s_end, t, *rest: active & (t <= t_end),
+            body=body, labels=("s", "s_end", "t", "acc", "wsum", "count")[:5 + len(counting)],
+            label="film_texels", max_iterations=_SUM_LOOP)
+        count = state[5] if self.count_texels else 0
+        return ref, state[3], state[4], count
+
+    def film(self, uv, a, b, kernel, params, active):
+        """The film-matched kernel lookup (``kernel=film``): the screen->
+        texel map ``[a b]`` (level-0 texels per stratum) with its
+        eccentricity clamped, the two levels around the one where the
+        clamped minor singular value covers ``max_minor_texels``, blended.
+
+        Degenerate cases as :meth:`ewa`: a footprint below a texel (the
+        kernel's blur by the texel's own reconstruction would exceed the
+        tables' widest, BLUR_MAX strata) is the bilinear lookup, so is an
+        undefined one; an infinite one is the texture's mean.
+        Returns (value, level, texels touched)."""
+        from .ellipse import ellipse_axes
+        _, max_ecc, max_minor, _, _ = params
+        e = ellipse_axes(a, b)
+        huge = e.huge | dr.isinf(e.major)
+        valid = e.valid & _not(huge) & (e.minor * 0.0 == 0.0)
+        e = Ellipse(dr.select(valid, e.major, 1.0), dr.select(valid, e.minor, 1.0),
+                    e.cos, e.sin, valid, huge)
+        e = clamp_eccentricity(e, max_ecc)
+        ua = mi.Vector2f(dr.select(valid, a, mi.Vector2f(1.0, 0.0)))
+        ub = mi.Vector2f(dr.select(valid, b, mi.Vector2f(0.0, 1.0)))
+        fwd, inv = clamped_maps(ua, ub, e)
+        lvl = level_of(e.minor, max_minor, self.level_count)
+        l0 = dr.floor(lvl)
+        t = lvl - l0
+        top = self.level_count - 1
+        # Level-0 blur of a texel's tent in strata, per screen axis: beyond
+        # the tables, the texel is larger than the kernel (magnification).
+        (m00, m01), (m10, m11) = inv
+        blur0 = dr.sqrt(dr.maximum(dr.fma(m00, m00, m01 * m01), dr.fma(m10, m10, m11 * m11))
+                        / 6.0)
+        magnify = active & _not(huge) & (_not(valid) | ((l0 <= 0) & (blur0 > BLUR_MAX)))
+        at_top = active & _not(magnify) & (huge | (l0 >= top))
+        run = active & _not(magnify) & _not(at_top)
+
+        def levels(uv, l0, t):
+            l0u = mi.UInt32(dr.minimum(l0, top))
+            l1u = dr.minimum(l0u + 1, top)
+            ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run)
+            run1 = run & (t > 0)
+            ref1, acc1, wsum1, n1 = self.film_level(uv, fwd, inv, l1u, kernel, run1)
+            # A support that holds (almost) no weight: bilinear at that level.
+            v0 = ref0 + acc0 / dr.select(wsum0 > 1e-6, wsum0, 1.0)
+            v1 = ref1 + acc1 / dr.select(wsum1 > 1e-6, wsum1, 1.0)
+            v0 = self.branch(run & (wsum0 <= 1e-6), lambda uv, v: self.bilinear(uv, True, l0u),
+                             lambda uv, v: v, (uv, v0))
+            v1 = self.branch(run1 & (wsum1 <= 1e-6), lambda uv, v: self.bilinear(uv, True, l1u),
+                             lambda uv, v: v, (uv, v1))
+            return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)
+
+        def no_levels(uv, l0, t):
+            return self.zero(), mi.UInt32(0)
+
+        value, count = self.branch(run, levels, no_levels, (uv, l0, t))
         value = self.branch(magnify, lambda uv, v: self.bilinear(uv, True), lambda uv, v: v,
                             (uv, value))
         value = dr.select(at_top, self.coarsest(at_top), value)

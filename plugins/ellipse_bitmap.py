@@ -10,7 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_ellipse.ellipse import footprint, known_zero, logical_not, with_stand_in
+from mi_ellipse.ellipse import ellipse_axes, footprint, known_zero, logical_not, with_stand_in
 from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
@@ -18,6 +18,9 @@ from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels, pack_levels_jit
 from mi_ellipse.registry import choice, per_variant
 
 FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
+#: ``ewa``'s screen-space kernels: the one the integrator reports for its
+#: film (``film``), or mental ray's Gaussian circle (``gaussian``).
+KERNELS = ("film", "gaussian")
 #: Filters that need ``si.duv_dx`` / ``si.duv_dy`` (integrators check this).
 FOOTPRINT_FILTERS = ("trilinear", "anisotropic", "ewa")
 
@@ -243,6 +246,8 @@ def _define_class():
                                        GPU_RADIUS if (k == "radius" and gpu) else None)
                              for k in DEFAULTS}
             self.needs_footprint = self.filter_type in FOOTPRINT_FILTERS
+            self.kernel = choice(props, "kernel", "film", KERNELS, name)
+            self.film_kernel = None   # set by the integrator for a render (kernel=film)
             texels, self.source = load_texels(props, name)
             # A mip-mapped EXR's own levels (mi_ellipse.mipmap_exr), else None.
             levels = texture_levels(str(mi.file_resolver().resolve(str(props['filename']))),
@@ -351,6 +356,19 @@ def _define_class():
                 # next-event estimation, gives the documented bilinear lookup:
                 # the filter is then not even traced.)
                 value = lk.bilinear(uv, good)
+            elif ft == "ewa" and self.kernel == "film" and self.film_kernel is not None:
+                # The film's kernel: the Jacobian in level-0 texels per stratum.
+                w, h = float(self.pyramid.width), float(self.pyramid.height)
+                dx = self._to_uv @ mi.Vector2f(duv_dx)
+                dy = self._to_uv @ mi.Vector2f(duv_dy)
+                a, b = mi.Vector2f(dx.x * w, dx.y * h), mi.Vector2f(dy.x * w, dy.y * h)
+                parts = (duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
+                nan = dr.isnan(parts[0]) | dr.isnan(parts[1]) | dr.isnan(parts[2]) | dr.isnan(parts[3])
+                inf = dr.isinf(parts[0]) | dr.isinf(parts[1]) | dr.isinf(parts[2]) | dr.isinf(parts[3])
+                a = dr.select(nan, mi.Vector2f(dr.nan), dr.select(inf, mi.Vector2f(dr.inf), a))
+                value, level, count = lk.film(uv, a, b, self.film_kernel, self._params, good)
+                if count_texels:  # footprint_info: the map's semi-axes
+                    e = ellipse_axes(a, b)
             else:
                 e_raw = footprint(duv_dx, duv_dy, self._to_uv, float(self.pyramid.width),
                                   float(self.pyramid.height), self._params[0])
@@ -443,6 +461,13 @@ def _define_class():
             # Python floats: a numpy scalar times a symbolic array fails.
             m00, m01, m10, m11 = (float(v) for v in self.to_uv_matrix[:2, :2].ravel())
             return mi.Vector2f(w * (m00 * gx + m10 * gy), h * (m01 * gx + m11 * gy))
+
+        def set_film_kernel(self, kernel):
+            """Use ``kernel`` (a :class:`mi_ellipse.film_kernel.FilmKernel`,
+            or None) for ``kernel=film`` lookups: integrators call it for
+            the duration of a render, with the kernel of their film and
+            strata."""
+            self.film_kernel = kernel if self.kernel == "film" else None
 
         def footprint_info(self, si, active=True):
             """(major radius, minor radius, level, texels touched) of the
