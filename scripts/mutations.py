@@ -1,0 +1,288 @@
+"""Deliberate bugs, one at a time, in a temporary copy of the tree: which of
+them survive the test files that should catch them (issue 15).
+
+A development tool, not part of ``make test``. The tree (without .venv and
+.git) is copied once to a temporary folder; the copy, not this checkout, is
+imported (checked before anything runs: PYTHONPATH puts the copy first and
+``mi_ellipse/plugins`` there points at the copy's ``plugins/``, which the
+editable install would otherwise map to this checkout). Each mutation is a
+text substitution in one file; it fails loudly when its text is not found
+exactly once. First the unmutated copy must pass every test file used (the
+baseline), then each mutation runs its test files with ``pytest -x`` and the
+file is restored. Bytecode is not written, so a restored file is never
+shadowed by a stale .pyc.
+
+    .venv/bin/python scripts/mutations.py            # all, prints a table
+    .venv/bin/python scripts/mutations.py --list     # names only
+    .venv/bin/python scripts/mutations.py --only aniso_half_spread rough_camera_doubled
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PYTHON = ROOT / ".venv" / "bin" / "python"
+
+# Test files by what they cover (fast, oracle-based ones first: with -x a
+# killed mutation stops at its first failure).
+FILTER_TESTS = ("tests/test_oracles.py", "tests/test_ewa.py")
+BITMAP_TESTS = ("tests/test_ellipse_bitmap.py",)
+PATH_TESTS = ("tests/test_rough.py", "tests/test_accuracy.py", "tests/test_ellipse_path.py")
+
+
+@dataclass
+class Mutation:
+    name: str
+    path: str          # file, relative to the repository root
+    old: str           # exact text replaced (must occur exactly once)
+    new: str
+    tests: tuple       # test files that should kill it
+    why: str = ""
+
+
+# The strata code of plugins/ellipse_path.py is being rewritten (issue 13:
+# n_x x n_y strata for every spp). When it lands, update OLD/NEW here: the
+# bug is "each stratum keeps the full pixel's footprint" (no 1/n shrink).
+STRATA = Mutation(
+    "strata_not_shrunk", "plugins/ellipse_path.py",
+    old="exponent = 0.5  # each stratum's footprint: 1/sqrt(spp) of the pixel",
+    new="exponent = 0.0  # MUTATION: strata keep full-pixel footprints",
+    tests=PATH_TESTS, why="issue 15 table: strata footprints not shrunk")
+
+MUTATIONS = [
+    # ---- the issue's table and the chance one
+    STRATA,
+    Mutation("rough_camera_doubled", "plugins/ellipse_path.py",
+             "out.append(_uv_partials(si, dp))", "out.append(2.0 * _uv_partials(si, dp))",
+             PATH_TESTS, "issue 15 table: rough=camera partials doubled"),
+    Mutation("aniso_half_spread", "mi_ellipse/filters.py",
+             "axis = mi.Vector2f(e.major * e.cos / self.w0, e.major * e.sin / self.h0)",
+             "axis = mi.Vector2f(0.5 * e.major * e.cos / self.w0, 0.5 * e.major * e.sin / self.h0)",
+             FILTER_TESTS, "issue 15 table: taps over half the major axis"),
+    Mutation("aniso_half_taps", "mi_ellipse/filters.py",
+             "taps = dr.clip(dr.ceil(e.major / e.minor - 1e-3), 1.0, max_eccentricity)",
+             "taps = dr.clip(dr.ceil(0.5 * e.major / e.minor - 1e-3), 1.0, max_eccentricity)",
+             FILTER_TESTS, "issue 15 table: half as many taps"),
+    Mutation("grad_swapped", "plugins/ellipse_bitmap.py",
+             "return mi.Vector2f(w * (m00 * gx + m10 * gy), h * (m01 * gx + m11 * gy))",
+             "return mi.Vector2f(h * (m01 * gx + m11 * gy), w * (m00 * gx + m10 * gy))",
+             ("tests/test_oracles.py",) + BITMAP_TESTS, "issue 15 table: eval_1_grad swapped"),
+    Mutation("bilinear_weights_2e-6", "mi_ellipse/filters.py",
+             "weight = (1.0 * (w1.x if bx else w0.x))",
+             "weight = ((1.0 + 2e-6) * (w1.x if bx else w0.x))",
+             BITMAP_TESTS, "issue 15 table: bilinear weights x (1 + 2e-6)"),
+    Mutation("recon_in_level0_texels", "mi_ellipse/ellipse.py",
+             "    sxx = dr.fma(ax, ax, dr.fma(bx, bx, reconstruction))\n"
+             "    syy = dr.fma(ay, ay, dr.fma(by, by, reconstruction))",
+             "    sxx = dr.fma(ax, ax, dr.fma(bx, bx, reconstruction * sx * sx))\n"
+             "    syy = dr.fma(ay, ay, dr.fma(by, by, reconstruction * sy * sy))",
+             FILTER_TESTS, "issue 15: reconstruction in level-0 texels on coarse levels"),
+    # ---- EWA
+    Mutation("ewa_level_off_by_one", "mi_ellipse/filters.py",
+             "e = clamp_eccentricity(e, max_ecc)\n        lvl = level_of(e.minor, max_minor, self.level_count)\n        l0 = dr.floor(lvl)",
+             "e = clamp_eccentricity(e, max_ecc)\n        lvl = level_of(e.minor, 0.5 * max_minor, self.level_count)\n        l0 = dr.floor(lvl)",
+             FILTER_TESTS, "EWA one level too coarse"),
+    Mutation("ewa_levels_not_blended", "mi_ellipse/filters.py",
+             "return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)",
+             "return blend(v0, v1, dr.select(run1, 0.0, 0.0)), mi.UInt32(n0 + n1)",
+             FILTER_TESTS, "EWA uses the finer level only (pops)"),
+    Mutation("ewa_not_truncated", "mi_ellipse/filters.py",
+             "w_edge = dr.exp(-alpha)", "w_edge = dr.exp(-alpha) * 0.5",
+             FILTER_TESTS, "EWA weight exp(-a q) - exp(-a)/2: the rim is not zero"),
+    Mutation("eccentricity_clamp_loose", "mi_ellipse/ellipse.py",
+             "minor = dr.maximum(e.minor, e.major / max_eccentricity)",
+             "minor = dr.maximum(e.minor, e.major / (2.0 * max_eccentricity))",
+             FILTER_TESTS, "clamp at twice max_eccentricity"),
+    # ---- trilinear / anisotropic
+    Mutation("trilinear_one_level", "mi_ellipse/filters.py",
+             "v1 = self.bilinear(uv, active & (t > 0), l1u)",
+             "v1 = self.bilinear(uv, active & (t > 0), l0u)",
+             FILTER_TESTS, "trilinear blends a level with itself"),
+    Mutation("trilinear_level_radius", "mi_ellipse/filters.py",
+             "return level_of(2.0 * e.major, 1.0, self.level_count)",
+             "return level_of(e.major, 1.0, self.level_count)",
+             FILTER_TESTS, "trilinear level from the radius, not the diameter"),
+    Mutation("aniso_level_radius", "mi_ellipse/filters.py",
+             "lvl = level_of(2.0 * e.minor, 1.0, self.level_count)",
+             "lvl = level_of(e.minor, 1.0, self.level_count)",
+             FILTER_TESTS, "anisotropic level from the minor radius"),
+    Mutation("aniso_taps_one_sided", "mi_ellipse/filters.py",
+             "return self.trilinear(uv + axis * (2.0 * (k + 0.5) / taps - 1.0), lvl, mask)",
+             "return self.trilinear(uv + axis * ((k + 0.5) / taps), lvl, mask)",
+             FILTER_TESTS, "taps on one side of the centre"),
+    # ---- nearest / bilinear / wraps / pyramid
+    Mutation("nearest_rounds", "mi_ellipse/filters.py",
+             "pos = mi.Point2f(uv.x * width, uv.y * height)\n        pos_i = mi.Point2i(dr.floor(pos))",
+             "pos = mi.Point2f(uv.x * width, uv.y * height)\n        pos_i = mi.Point2i(dr.round(pos))",
+             BITMAP_TESTS, "nearest rounds instead of flooring"),
+    Mutation("mirror_off_by_one", "mi_ellipse/filters.py",
+             "r = dr.select(odd, n - 1.0 - r, r)", "r = dr.select(odd, n - r, r)",
+             BITMAP_TESTS + FILTER_TESTS, "mirror wrap repeats the edge texel wrongly"),
+    Mutation("pyramid_equal_taps", "mi_ellipse/pyramid.py",
+             "rows.append([(j, (min(hi, j + 1) - max(lo, j)) / scale)",
+             "rows.append([(j, 1.0 / (math.ceil(hi) - math.floor(lo)))",
+             ("tests/test_oracles.py",) + BITMAP_TESTS, "box filter ignores partial coverage"),
+    # ---- plugin plumbing
+    Mutation("to_uv_not_followed", "plugins/ellipse_bitmap.py",
+             'if not keys or "to_uv" in keys:', "if not keys:",
+             ("tests/test_oracles.py",), "traverse's to_uv ignored"),
+    Mutation("spectral_coarse_levels_rgb", "plugins/ellipse_bitmap.py",
+             "for i in range(flat.shape[0]):", "for i in range(pyr.width * pyr.height):",
+             ("tests/test_oracles.py",) + BITMAP_TESTS, "coarse levels keep RGB, not coefficients"),
+    # ---- integrator
+    Mutation("rough_glossy_is_camera", "plugins/ellipse_path.py",
+             "fp_ok = _not(fp.diffuse) & si.is_valid()", "fp_ok = si.is_valid()",
+             PATH_TESTS, "glossy mode keeps footprints after diffuse bounces"),
+    Mutation("rough_camera_origin_change", "plugins/ellipse_path.py",
+             "cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x) * dr.rcp(fp.scale), dr.norm(fp.dO_x))",
+             "cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x), dr.norm(fp.dO_x))",
+             PATH_TESTS, "camera approximation's direction change not per unit direction"),
+    Mutation("secant_y_uses_x", "plugins/ellipse_path.py",
+             "tex_y = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_y, fp.dD_y, s))",
+             "tex_y = _uv_partials(si, _transfer(si.n, D, tau, fp.dO_y, fp.dD_x, s))",
+             PATH_TESTS, "primary duv_dy from the x direction change"),
+    Mutation("mirror_ignores_curvature", "plugins/ellipse_path.py",
+             "d_refl = dd + 2.0 * (dc * n + c * dn)", "d_refl = dd + 2.0 * (dc * n)",
+             PATH_TESTS, "reflection ignores the normal's change (curved mirrors)"),
+    Mutation("refraction_no_eta", "plugins/ellipse_path.py",
+             "d_refr = eta_rel * dd + dmu * n + mu * dn", "d_refr = dd + dmu * n + mu * dn",
+             PATH_TESTS, "refracted direction change without the IOR ratio"),
+    Mutation("spp_exponent_sign", "plugins/ellipse_path.py",
+             "fp_scale = float(sampler.sample_count()) ** -exponent",
+             "fp_scale = float(sampler.sample_count()) ** exponent",
+             PATH_TESTS, "footprints grow with spp"),
+]
+
+
+# ---------------------------------------------------------------- running
+def _copy_tree(dest: Path) -> Path:
+    tree = dest / "tree"
+    ignore = shutil.ignore_patterns(".venv", ".git", "__pycache__", ".pytest_cache",
+                                    ".hypothesis", "out", "*.egg-info")
+    shutil.copytree(ROOT, tree, ignore=ignore, symlinks=True)
+    # The editable install maps mi_ellipse.plugins to this checkout's
+    # plugins/; a package folder in the copy's mi_ellipse wins over it.
+    (tree / "mi_ellipse" / "plugins").symlink_to(Path("..") / "plugins")
+    return tree
+
+
+def _env(tree: Path) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(tree)] + [p for p in
+                                        env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
+
+
+def _check_imports(tree: Path) -> None:
+    code = ("import mitsuba as mi; mi.set_variant('scalar_rgb'); import mi_ellipse; "
+            "import mi_ellipse.plugins.ellipse_bitmap as b, mi_ellipse.plugins.ellipse_path as p; "
+            "print(mi_ellipse.__file__); print(b.__file__); print(p.__file__)")
+    out = subprocess.run([str(PYTHON), "-c", code], cwd=tree, env=_env(tree),
+                         capture_output=True, text=True)
+    files = out.stdout.split()
+    print("imported from:", *files, sep="\n  ")
+    real = str(tree.resolve())
+    if out.returncode or len(files) != 3 or not all(
+            os.path.realpath(f).startswith(real + os.sep) for f in files):
+        sys.exit(f"mutations.py: the copy is not what gets imported (expected files under "
+                 f"{real}):\n{out.stdout}{out.stderr}")
+
+
+def _pytest(tree: Path, tests, timeout: float, stop_first: bool = True):
+    """(passed?, first failing test or error line, seconds)."""
+    cmd = [str(PYTHON), "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf"]
+    cmd += (["-x"] if stop_first else []) + list(tests)
+    t0 = time.perf_counter()
+    try:
+        out = subprocess.run(cmd, cwd=tree, env=_env(tree), capture_output=True, text=True,
+                             timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, f"timeout after {timeout:.0f} s", time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    text = out.stdout + out.stderr
+    if out.returncode == 0:
+        return True, "", seconds
+    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", text, re.M)
+    if failed:
+        return False, failed[0], seconds
+    tail = [ln for ln in text.strip().splitlines() if ln.strip()][-1:] or ["?"]
+    return False, f"rc {out.returncode}: {tail[0][:80]}", seconds
+
+
+def _apply(tree: Path, m: Mutation) -> str:
+    path = tree / m.path
+    text = path.read_text()
+    n = text.count(m.old)
+    if n != 1:
+        raise SystemExit(f"mutations.py: mutation {m.name!r}: the text to replace occurs "
+                         f"{n} times in {m.path} (must be exactly once):\n{m.old}")
+    path.write_text(text.replace(m.old, m.new))
+    return text
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", help="mutation names to run")
+    ap.add_argument("--list", action="store_true", help="list the mutations and exit")
+    ap.add_argument("--timeout", type=float, default=900.0, help="seconds per pytest run")
+    args = ap.parse_args(argv)
+    chosen = [m for m in MUTATIONS if not args.only or m.name in args.only]
+    if args.list:
+        for m in MUTATIONS:
+            print(f"{m.name:28s} {m.path:28s} {m.why}")
+        return 0
+    unknown = set(args.only or ()) - {m.name for m in MUTATIONS}
+    if unknown:
+        sys.exit(f"mutations.py: unknown mutation(s) {sorted(unknown)}; see --list")
+
+    with tempfile.TemporaryDirectory(prefix="mutations-") as tmp:
+        tree = _copy_tree(Path(tmp))
+        _check_imports(tree)
+        # Every text must be found before anything runs (fail loudly, early).
+        for m in chosen:
+            original = _apply(tree, m)
+            (tree / m.path).write_text(original)
+        files = sorted({t for m in chosen for t in m.tests})
+        print(f"baseline: {' '.join(files)}")
+        ok, first, seconds = _pytest(tree, files, args.timeout, stop_first=False)
+        print(f"  {'passed' if ok else 'FAILED: ' + first} ({seconds:.0f} s)")
+        if not ok:
+            sys.exit("mutations.py: the unmutated copy fails its tests; fix that first")
+        rows = []
+        for m in chosen:
+            original = _apply(tree, m)
+            try:
+                passed, first, seconds = _pytest(tree, m.tests, args.timeout)
+            finally:
+                (tree / m.path).write_text(original)
+            verdict = "SURVIVED" if passed else "killed"
+            rows.append((m, verdict, first, seconds))
+            print(f"  {m.name}: {verdict} {first} ({seconds:.0f} s)", flush=True)
+
+    print()
+    print("| mutation | file | replaces | verdict | first failing test | s |")
+    print("|---|---|---|---|---|---|")
+    for m, verdict, first, seconds in rows:
+        # (the first line the mutation changes)
+        old = next((a for a, b in zip(m.old.splitlines(), m.new.splitlines()) if a != b),
+                   m.old).strip()
+        old = old if len(old) <= 60 else old[:57] + "..."
+        print(f"| {m.name} | {m.path} | `{old}` | {verdict} | {first or '-'} | {seconds:.0f} |")
+    survived = [m.name for m, v, *_ in rows if v == "SURVIVED"]
+    print(f"\n{len(rows) - len(survived)} of {len(rows)} killed"
+          + (f"; survived: {', '.join(survived)}" if survived else ""))
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
