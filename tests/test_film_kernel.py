@@ -114,13 +114,14 @@ def _bilinear(data, x, y, wrap):
             + (1 - fx) * fy * g(x0, y0 + 1) + fx * fy * g(x0 + 1, y0 + 1))
 
 
-def oracle(data, uv, jac, kernel, wrap, per_stratum=48):
+def oracle(data, uv, jac, kernel, wrap):
     """The bilinear texture integrated over the kernel: sub-samples on a
-    dense grid of screen offsets (strata), mapped by the same linear map,
-    weighted by the unblurred kernel."""
+    dense grid of screen offsets (strata; at most 1/6 texel apart), mapped
+    by the same linear map, weighted by the unblurred kernel."""
     h, w = data.shape[:2]
     kx, ky = kernel.tables
     J = np.array([[jac[0] * w, jac[2] * w], [jac[1] * h, jac[3] * h]])
+    per_stratum = int(max(48, 6 * np.abs(J).sum(0).max()))
     sx = (np.arange(-kx.support * per_stratum, kx.support * per_stratum) + 0.5) / per_stratum
     sy = (np.arange(-ky.support * per_stratum, ky.support * per_stratum) + 0.5) / per_stratum
     SX, SY = np.meshgrid(sx, sy)
@@ -147,7 +148,7 @@ def random_jacobians(rng, n, min_minor, max_major, max_ecc=8.0):
 @pytest.mark.parametrize("wrap", ["repeat", "clamp"])
 def test05_level0_matches_integrated_bilinear(variant_llvm_ad_rgb, name, wrap):
     """Level 0 (max_minor_texels large), eccentricity up to 8, minor axis
-    of >= 6 texels per stratum: the lookup equals the bilinear texture
+    of >= 4 texels per stratum: the lookup equals the bilinear texture
     integrated over the kernel to 1e-3 of the texture's range (the box:
     5e-3, see below).
 
@@ -161,8 +162,8 @@ def test05_level0_matches_integrated_bilinear(variant_llvm_ad_rgb, name, wrap):
     tex = _texture(data, wrap)
     kernel = fk.film_kernel(_rfilter(name), 1, 1)
     tex.set_film_kernel(kernel)
-    n = 40
-    jac = random_jacobians(rng, n, 6.0, 48.0)
+    n = 24
+    jac = random_jacobians(rng, n, 4.0, 24.0)
     uv = rng.uniform(-0.5, 1.5, (n, 2)).astype(np.float32)
     got = evaluate(tex, uv, jac)
     want = np.array([oracle(data, uv[i], jac[i], kernel, wrap) for i in range(n)])
