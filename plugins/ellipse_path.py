@@ -9,6 +9,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 
+from mi_ellipse.film_kernel import film_kernel, strata as strata_of
 from mi_ellipse.registry import choice, per_variant
 
 #: Names of the optional footprint AOVs, in the order they are written.
@@ -413,6 +414,25 @@ def _define_class():
                 return self._render_differentials(scene, sensor, seed, spp,
                                                   develop, evaluate)
 
+        def _sample_layout(self, spp):
+            """How samples are placed: ``("strata", (nx, ny))`` (the default:
+            the centres of nx x ny strata, each sample's footprint its
+            stratum), or ``(True, None)`` jittered / ``(False, None)`` pixel
+            centres when ``jitter`` is given."""
+            if self.jitter is None:
+                return "strata", strata_of(spp)
+            return bool(self.jitter), None
+
+        def film_kernel(self, film, spp):
+            """The kernel that ``kernel=film`` textures get for a render of
+            ``film`` at ``spp`` samples per pixel: the film's rfilter on the
+            strata lattice (:func:`mi_ellipse.film_kernel.film_kernel`), or
+            None where the samples are on no lattice (``jitter`` given)."""
+            layout, grid = self._sample_layout(spp)
+            if layout != "strata":
+                return None
+            return film_kernel(film.rfilter(), *grid)
+
         def _prepare(self, sensor, seed, spp):
             film = sensor.film()
             sampler = sensor.sampler().clone()
@@ -427,19 +447,19 @@ def _define_class():
             film.prepare(self.aov_names())
             return film, sampler, spp, film_size
 
-        def _camera_ray(self, sensor, sampler, pixel, jitter, sample=None, spp=1):
+        def _camera_ray(self, sensor, sampler, pixel, jitter, sample=None, spp=1, grid=None):
             """Camera ray (per-pixel differentials) through ``pixel`` + offset
             in the pixel: jittered (``jitter`` True), the centre (False), or
-            the ``sample``-th of ``spp`` stratified positions ("strata").
-            Returns (ray, weight, pos)."""
+            the centre of stratum ``sample`` of the ``grid`` = (nx, ny)
+            strata ("strata"), row by row. Returns (ray, weight, pos)."""
             film = sensor.film()
             if jitter == "strata":
-                # The centres of an n x n grid of strata (spp = n^2): each
-                # sample's footprint, spp^-1/2 of the pixel's, tiles the pixel.
-                n = math.isqrt(spp)
-                row = mi.UInt32(sample) // n
-                offset_in_pixel = mi.Vector2f(mi.Float(mi.UInt32(sample) - row * n) + 0.5,
-                                              mi.Float(row) + 0.5) / n
+                # Each sample's footprint, its stratum, tiles the pixel.
+                nx, ny = grid
+                row = mi.UInt32(sample) // nx
+                offset_in_pixel = mi.Vector2f(
+                    (mi.Float(mi.UInt32(sample) - row * nx) + 0.5) * (1.0 / nx),
+                    (mi.Float(row) + 0.5) * (1.0 / ny))
                 sampler.next_2d()  # keep the sampler's dimensions as with jitter
             elif jitter:
                 offset_in_pixel = sampler.next_2d()
@@ -459,11 +479,23 @@ def _define_class():
 
         def _render_differentials(self, scene, sensor, seed, spp, develop, evaluate):
             film, sampler, spp, film_size = self._prepare(sensor, seed, spp)
-            # Default above 1 spp: stratified positions with footprints shrunk
-            # by spp^-1/2 (see the docstring's measurements).
-            square = spp > 1 and math.isqrt(spp) ** 2 == spp
-            jitter = self.jitter if self.jitter is not None else (
-                "strata" if square else spp > 1)
+            # Default: the centres of nx x ny strata, each footprint its
+            # stratum (see the docstring's measurements).
+            jitter, grid = self._sample_layout(spp)
+            kernel = self.film_kernel(film, spp)
+            textures = [t for t, _ in self.footprint_textures(scene)
+                        if hasattr(t, "set_film_kernel")]
+            for t in textures:
+                t.set_film_kernel(kernel)
+            try:
+                return self._render_layout(scene, sensor, sampler, film, spp, film_size, seed,
+                                           jitter, grid, develop, evaluate)
+            finally:
+                for t in textures:
+                    t.set_film_kernel(None)
+
+        def _render_layout(self, scene, sensor, sampler, film, spp, film_size, seed, jitter,
+                           grid, develop, evaluate):
             rfilter = film.rfilter()
             border = rfilter.border_size() if film.sample_border() else 0
             self._set_camera(sensor)
@@ -483,7 +515,8 @@ def _define_class():
                 pixel += mi.Vector2i(film.crop_offset()) - border
                 block.set_coalesce(block.coalesce() and spp >= 4)
                 self._render_wavefront(scene, sensor, sampler, block, film,
-                                       mi.Vector2f(pixel), jitter, rfilter, sample_idx, spp)
+                                       mi.Vector2f(pixel), jitter, rfilter, sample_idx, spp,
+                                       grid)
             else:
                 # Scalar variants: one sample at a time (small tests only).
                 ox, oy = film.crop_offset()
@@ -493,7 +526,7 @@ def _define_class():
                         pixel = mi.Vector2f(i + ox - border, j + oy - border)
                         for k in range(spp):
                             self._render_wavefront(scene, sensor, sampler, block, film,
-                                                   pixel, jitter, rfilter, k, spp)
+                                                   pixel, jitter, rfilter, k, spp, grid)
                             sampler.advance()
             film.put_block(block)
             if not develop:
@@ -504,11 +537,11 @@ def _define_class():
             return image
 
         def _render_wavefront(self, scene, sensor, sampler, block, film, pixel, jitter,
-                              rfilter, sample=None, spp=1):
-            ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter, sample, spp)
+                              rfilter, sample=None, spp=1, grid=None):
+            ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter, sample, spp, grid)
             L, valid, aovs = self._sample(scene, sampler, ray, mi.Bool(True),
                                           differentials=True, diff_scale=1.0,
-                                          strata=jitter == "strata")
+                                          strata=grid if jitter == "strata" else None)
             # With a box filter, splat at the pixel (as Mitsuba's AD loop does).
             splat = pixel if rfilter.is_box_filter() else pos
             alpha = dr.select(valid, mi.Float(1.0), mi.Float(0.0))
@@ -607,8 +640,8 @@ def _define_class():
                     fp_ok = si.is_valid()
             else:
                 fp_ok = fp.ok & si.is_valid()
-            si.duv_dx = dr.select(fp_ok, tex_x * fp_scale, mi.Vector2f(0.0))
-            si.duv_dy = dr.select(fp_ok, tex_y * fp_scale, mi.Vector2f(0.0))
+            si.duv_dx = dr.select(fp_ok, tex_x * fp_scale[0], mi.Vector2f(0.0))
+            si.duv_dy = dr.select(fp_ok, tex_y * fp_scale[1], mi.Vector2f(0.0))
             return d_in, dp_x, dp_y, duv_x, duv_y, fp_ok
 
         def _footprint_aovs(self, si, active, aov, aov_done, aov_pairs):
@@ -622,19 +655,27 @@ def _define_class():
             return aov, aov_done
 
         def _sample(self, scene, sampler, ray, active, differentials, diff_scale,
-                    strata=False):
+                    strata=None):
             """Radiance along ``ray``; ``differentials``: trace them (a
             Python-level switch), ``diff_scale``: factor that makes the ray's
-            differentials per pixel, ``strata``: the ray goes through a
-            stratum centre (footprints then default to spp^-1/2)."""
+            differentials per pixel, ``strata``: (nx, ny) when the ray goes
+            through the centre of one of nx x ny strata (footprints are then
+            the stratum's), else None."""
             if self.max_depth == 0:
                 return mi.Spectrum(0.0), mi.Bool(False), [mi.Float(0.0)] * len(self.aov_names())
+            # Footprint scale per screen axis: the stratum's size (strata =
+            # (nx, ny)), else spp^-spp_exponent.
+            if differentials and strata is not None and self.spp_exponent_default:
+                fp_scale = (1.0 / strata[0], 1.0 / strata[1])
+            else:
+                scale = float(sampler.sample_count()) ** -self.spp_exponent if differentials else 1.0
+                fp_scale = (scale, scale)
             return self._sample_loop(scene, sampler, ray, active, differentials, diff_scale,
-                                     strata)
+                                     fp_scale)
 
         @dr.syntax
         def _sample_loop(self, scene, sampler, ray_, active, differentials, diff_scale,
-                         strata):
+                         fp_scale):
             aov_count = len(self.aov_names())
 
             # --------------------- Configure loop state ----------------------
@@ -658,10 +699,6 @@ def _define_class():
             rough_camera = diff and self.rough != "none"
             aovs_on = diff and aov_count > 0
             ray_flags = mi.RayFlags.All | mi.RayFlags.dNSdUV if diff else mi.RayFlags.All
-            exponent = self.spp_exponent
-            if self.spp_exponent_default and strata:
-                exponent = 0.5  # each stratum's footprint: 1/sqrt(spp) of the pixel
-            fp_scale = float(sampler.sample_count()) ** -exponent if diff else 1.0
             fp = self._camera_differentials(ray_, diff_scale) if diff else None
             if dr.hint(rough_camera, mode="scalar"):
                 cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x) * dr.rcp(fp.scale), dr.norm(fp.dO_x))

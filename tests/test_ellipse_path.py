@@ -190,9 +190,11 @@ def _moments(scene, runs, spp, seed):
 
 
 @pytest.mark.parametrize("params", [{}, {"max_depth": 3}, {"hide_emitters": True},
-                                    {"rr_depth": 2, "differentials": "on"}])
+                                    {"rr_depth": 2, "differentials": "on", "jitter": True}])
 def test02_statistically_equal_to_path(llvm, params):
-    path_params = {k: v for k, v in params.items() if k != "differentials"}
+    # (With differentials the default samples stratum centres, a fixed grid:
+    # the estimator is the same with jittered positions.)
+    path_params = {k: v for k, v in params.items() if k not in ("differentials", "jitter")}
     runs, spp = 16, 128
     # independent seeds (equal seeds give equal images, see test03)
     m_ref, v_ref = _moments(_cornell(dict(type="path", **path_params)), runs, spp, 100)
@@ -226,7 +228,8 @@ def test04_same_samples_as_path_without_footprints(llvm):
     same sampler dimensions: equal seeds give equal images (to rounding)."""
     a = _render(_cornell({"type": "path"}), spp=8, seed=3)
     b = _render(_cornell({"type": "ellipse_path"}), spp=8, seed=3)
-    c = _render(_cornell({"type": "ellipse_path", "differentials": "on"}), spp=8, seed=3)
+    c = _render(_cornell({"type": "ellipse_path", "differentials": "on", "jitter": True}),
+                spp=8, seed=3)
     for x in (b, c):
         rel = np.abs(x - a) / np.maximum(np.abs(a), 1e-2)
         assert np.mean(rel > 1e-3) < 0.01
@@ -236,12 +239,12 @@ def test04_same_samples_as_path_without_footprints(llvm):
 def test04b_one_vertex_path_equals_path(llvm, hide):
     """max_depth = 1 is traced without a loop (ellipse_path's own branch):
     the same image as `path`'s at equal seeds, with and without traced
-    differentials (8 spp: not square, so jittered as `path` samples)."""
+    differentials (jittered as `path` samples)."""
     a = _render(_cornell({"type": "path", "max_depth": 1, "hide_emitters": hide}), spp=8, seed=3)
     assert (a.max() > 0) != hide  # the light is seen only when not hidden
     for mode in ("auto", "on"):
         b = _render(_cornell({"type": "ellipse_path", "max_depth": 1, "hide_emitters": hide,
-                              "differentials": mode}), spp=8, seed=3)
+                              "differentials": mode, "jitter": True}), spp=8, seed=3)
         np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6)
 
 
@@ -274,8 +277,8 @@ def test05_primary_partials_equal_compute_uv_partials(llvm, spp, exponent):
 
 
 def test06_default_jitter(llvm):
-    """With differentials: pixel centres at 1 spp, jittered above (unless
-    the jitter parameter says otherwise)."""
+    """With differentials: stratum centres by default (pixel centres at 1
+    spp), jittered when jitter=true."""
     res = (16, 12)
     centred = _render(_tilted_scene("y", {"jitter": False}, res, spp=4), spp=4)
     default1 = _render(_tilted_scene("y", {}, res), spp=1, seed=5)
@@ -287,17 +290,17 @@ def test06_default_jitter(llvm):
     assert not np.allclose(forced[seen], centred[seen], rtol=1e-3, atol=0)
 
 
-def test06b_square_spp_uses_strata(llvm):
-    """With differentials and a square sample count the default samples the
-    centres of an n x n grid of strata (deterministic: the seed changes
-    nothing on this emissive scene), other counts are jittered."""
+@pytest.mark.parametrize("spp", [2, 3, 4, 6, 8])
+def test06b_every_spp_uses_strata(llvm, spp):
+    """Every sample count samples the centres of nx x ny strata
+    (deterministic: the seed changes nothing on this emissive scene)."""
     res = (16, 12)
-    scene4 = _tilted_scene("y", {}, res, spp=4)
-    a, b = _render(scene4, spp=4, seed=5), _render(scene4, spp=4, seed=9)
+    scene = _tilted_scene("y", {}, res, spp=spp)
+    a, b = _render(scene, spp=spp, seed=5), _render(scene, spp=spp, seed=9)
     seen = a[..., 2] > 0
     assert np.allclose(a[seen], b[seen], rtol=1e-6, atol=0)
-    scene2 = _tilted_scene("y", {}, res, spp=2)
-    c, d = _render(scene2, spp=2, seed=5), _render(scene2, spp=2, seed=9)
+    jittered = _tilted_scene("y", {"jitter": True}, res, spp=spp)
+    c, d = _render(jittered, spp=spp, seed=5), _render(jittered, spp=spp, seed=9)
     assert not np.allclose(c[seen], d[seen], rtol=1e-3, atol=0)
 
 
@@ -641,7 +644,8 @@ def test18_footprint_aovs_of_ellipse_bitmap(llvm):
     near clip: compute_uv_partials) times resolution, to_uv and radius."""
     res, n, rep, radius = (32, 24), 256, 8.0, 0.7
     tex = {"type": "ellipse_bitmap", "bitmap": mi.Bitmap(_checker(n)), "raw": True,
-           "filter_type": "ewa", "radius": radius, "to_uv": T().scale([rep, rep, 1])}
+           "filter_type": "ewa", "kernel": "gaussian", "radius": radius,
+           "to_uv": T().scale([rep, rep, 1])}
     scene = mi.load_dict({
         "type": "scene",
         "integrator": {"type": "ellipse_path", "footprint_aovs": True, "offset": 1.0},
