@@ -2,14 +2,17 @@
 
 After ``mi.set_variant(...)``, ``import mi_ellipse`` registers the plugins
 ``ellipse_bitmap`` (texture) and ``ellipse_path`` (integrator) for that variant;
-call :func:`register` again after switching variants.
+call :func:`register` again after switching variants. :func:`upgrade` turns a
+``mi.load_dict`` dictionary written for Mitsuba's ``bitmap``/``path`` into one
+for ours (``mi_ellipse.upgrade.upgrade_file`` does it for XML files).
 """
 import mitsuba as mi
 
 from ._llvm import LLVMUnusableError, check_llvm
+from .upgrade import upgrade
 
 __version__ = "0.1.0"
-__all__ = ["register", "LLVMUnusableError", "check_llvm"]
+__all__ = ["register", "upgrade", "LLVMUnusableError", "check_llvm"]
 
 _registered = set()
 

@@ -4,7 +4,8 @@
 
     mi-ellipse render SCENE [-D key=value]... [--variant V] [--spp N] -o OUT.exr|.png
     mi-ellipse compare SCENE [--filters nearest,bilinear,trilinear,anisotropic,ewa]
-                       [--peers oiio:default] -o DIR
+                       [--peers oiio:default] [--no-upgrade] -o DIR
+    mi-ellipse upgrade IN.xml OUT.xml [--filter-type T]
     mi-ellipse bench [--quick] [--scene SCENE] --out DIR
     mi-ellipse textures [--out DIR] [--force]
     mi-ellipse maketx IN OUT.exr [--raw] [--half] [--tile N] [--compression C]
@@ -13,14 +14,20 @@
 ``-D key=value`` sets a scene ``<default>`` parameter (``mi-ellipse render
 scenes/plane.xml -D filter_type=bilinear``); an unknown key is an error that
 lists the scene's parameters. References are cached under ``--cache``
-(default ``$MI_ELLIPSE_CACHE`` or ``cache/`` in the repository).
+(default ``$MI_ELLIPSE_CACHE`` or ``cache/`` in the repository). A scene written
+for Mitsuba only (``bitmap``, ``path``) is compared upgraded to ours
+(:mod:`mi_ellipse.upgrade`); ``upgrade`` writes that scene to a file. A plugin
+that refuses a parameter is reported in one line: the scene file and line,
+the plugin, the parameter and its legal values.
 """
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import List, Optional, Sequence
 
@@ -140,7 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="filter types side by side with error maps",
                        description="Render SCENE with each filter type and Mitsuba's bitmap "
                                    "baselines; write compare.png, crops.png, errors.png, "
-                                   "compare.md and compare.json into DIR.")
+                                   "compare.md and compare.json into DIR. A scene written "
+                                   "for Mitsuba (bitmap, path) is upgraded on the fly, as "
+                                   "`mi-ellipse upgrade` would write it.")
     p.add_argument("scene", type=Path, metavar="SCENE")
     common(p)
     p.add_argument("--filters", type=_filters, default=None, metavar="LIST",
@@ -157,8 +166,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="other renderers' texture filters to show beside ours: oiio:default "
                         "(OpenImageIO's TextureSystem; optional extra: pip install "
                         "'mi_ellipse[oiio]'), or none (default: none)")
+    p.add_argument("--no-upgrade", dest="upgrade", action="store_false",
+                   help="compare a scene written for Mitsuba (bitmap, path) as it is, "
+                        "Mitsuba's filters only (default: upgraded to ellipse_bitmap and "
+                        "ellipse_path, as `mi-ellipse upgrade` writes it)")
     p.add_argument("-o", "--out", dest="out", type=Path, required=True, metavar="DIR")
     cached(p)
+
+    p = sub.add_parser("upgrade", help="rewrite a Mitsuba scene for ellipse_bitmap and "
+                                       "ellipse_path",
+                       description="Write IN.xml to OUT.xml with every bitmap texture (however "
+                                   "nested) an ellipse_bitmap with the same parameters and the "
+                                   "path integrator an ellipse_path; textures that were "
+                                   "bilinear follow the new scene parameter filter_type "
+                                   "(-D filter_type=...). Relative file names are rewritten "
+                                   "for OUT's folder. An integrator without a "
+                                   "footprint-carrying twin is named in a warning.")
+    p.add_argument("input", type=Path, metavar="IN.xml")
+    p.add_argument("output", type=Path, metavar="OUT.xml")
+    p.add_argument("--filter-type", default="ewa", choices=ALL_FILTERS, metavar="T",
+                   help="default of the filter_type parameter: "
+                        f"{', '.join(ALL_FILTERS)} (default: ewa)")
 
     p = sub.add_parser("bench", help="error vs render time of every method",
                        description="Benchmark error (RMSE, FLIP against cached references) "
@@ -267,19 +295,38 @@ def _ref_spec(args, default):
     return default if args.ref_spp is None else default.with_spp(args.ref_spp)
 
 
+def _upgrade_warnings(command: str, caught) -> None:
+    for w in caught:
+        print(f"mi-ellipse {command}: warning: {w.message}", file=sys.stderr)
+
+
 def _cmd_compare(args) -> int:
     from .compare import DEFAULT_BUILTIN, run_compare
     from .reference import ReferenceSpec
-    sf, params = _scene_params(args.scene, args.defines)
+    from .scenes import SceneFile, upgraded
+    from .upgrade import UpgradeWarning
+    sf = SceneFile.read(args.scene)
+    if args.upgrade and not sf.uses_ellipse:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UpgradeWarning)
+            up = upgraded(sf)
+        if up.uses_ellipse:  # it had bitmap textures
+            _upgrade_warnings("compare", caught)
+            print(f"mi-ellipse compare: '{args.scene}' uses Mitsuba's bitmap only; comparing "
+                  f"it upgraded to ellipse_bitmap/ellipse_path (mi-ellipse upgrade writes "
+                  f"that scene; --no-upgrade compares it as it is)", file=sys.stderr)
+            sf = up
+    params = sf.params(dict(args.defines))
     filters = args.filters or list(sf.filters)
     bad = [f for f in filters if f not in sf.filters]
     if bad:
         raise CLIError(f"scene '{args.scene}' uses Mitsuba's bitmap, which has no filter "
                        f"type {', '.join(bad)}; use a scene with ellipse_bitmap (e.g. "
-                       f"scenes/plane.xml) or --filters {','.join(sf.filters)}")
+                       f"scenes/plane.xml), leave out --no-upgrade, or --filters "
+                       f"{','.join(sf.filters)}")
     _setup_variant(args.variant)
     builtin = DEFAULT_BUILTIN if args.builtin is None else args.builtin
-    run_compare(args.scene, args.out, filters, spp=args.spp, params=params, builtin=builtin,
+    run_compare(sf, args.out, filters, spp=args.spp, params=params, builtin=builtin,
                 ref_spec=_ref_spec(args, ReferenceSpec()), cache_dir=args.cache,
                 crop=args.crop, progress=args.progress, peers=args.peers)
     print(f"Wrote {args.out}/compare.png (side by side), {args.out}/crops.png (hardest region), "
@@ -316,6 +363,66 @@ def _cmd_bench(args, argv) -> int:
               progress=args.progress, command=command)
     print(f"Wrote {args.out}/bench.json, {args.out}/bench.md, {args.out}/accuracy_vs_time.png")
     return 0
+
+
+def _cmd_upgrade(args) -> int:
+    from .upgrade import UpgradeWarning, upgrade_file
+    if args.output.suffix.lower() != ".xml":
+        raise CLIError(f"output '{args.output}' must end in .xml")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UpgradeWarning)
+        try:
+            done = upgrade_file(args.input, args.output, filter_type=args.filter_type)
+        except ValueError as e:
+            raise CLIError(str(e).replace("upgrade_file(): ", ""))
+    _upgrade_warnings("upgrade", caught)
+    print(f"{args.output}: {done.textures} bitmap -> ellipse_bitmap, {done.integrators} path "
+          f"-> ellipse_path" + ("" if done.textures or done.integrators else
+                                " (nothing to upgrade: written unchanged)"))
+    return 0
+
+
+#: Mitsuba's wording of a plugin that failed at load, and of a bad value in a file.
+_PLUGIN_FAILED = re.compile(r"At (?P<file>.+?) \(line (?P<line>\d+), col \d+\): failed to "
+                            r"instantiate (?:\w+ )?plugin of type \"(?P<plugin>[^\"]+)\": "
+                            r"(?P<why>.*)", re.S)
+_LOAD_FAILED = re.compile(r"Error while loading (?P<file>.+?) \(line (?P<line>\d+), col \d+\): "
+                          r"(?P<why>.*)", re.S)
+
+
+def _one_line(e: BaseException, scene: Optional[Path] = None) -> str:
+    """A Mitsuba loading error as one line, ``FILE:LINE: plugin: why``.
+
+    Mitsuba's parser message holds the file, line and plugin; a Python
+    plugin's error comes with its traceback, of which only the last line (the
+    exception's message) is kept; a C++ plugin's ``[ClassName]`` tag is
+    dropped. A scene loaded from memory (rewritten by mi-ellipse) is named by
+    ``scene`` without a line (its lines are not the file's). Other errors:
+    ``Type: message`` of the innermost cause, traceback removed.
+    """
+    from .bench import root_message
+    text = str(e)
+    m = None
+    for pattern in (_PLUGIN_FAILED, _LOAD_FAILED):
+        m = m or next(iter(reversed(list(pattern.finditer(text)))), None)
+    if m is None:
+        text = root_message(e)
+        if "Traceback (most recent call last):" in text:
+            head, _, tail = text.partition("Traceback (most recent call last):")
+            text = head.strip() + " " + tail.strip().splitlines()[-1]
+        return " ".join(text.split())
+    why = m.group("why").strip()
+    if "Traceback (most recent call last):" in why:
+        why = why.splitlines()[-1]
+        why = re.sub(r"^\w+(Error|Exception): ", "", why)
+    why = re.sub(r"^\[\w+\] ", "", why)
+    where = f"{m.group('file')}:{m.group('line')}"
+    if m.group("file") == "string":
+        where = f"{scene} (as rewritten by mi-ellipse)" if scene else "scene (from a string)"
+    plugin = m.groupdict().get("plugin")
+    if plugin and not why.startswith(f"{plugin}:"):
+        why = f"{plugin}: {why}"
+    return " ".join(f"{where}: {why}".split())
 
 
 def _cmd_textures(args) -> int:
@@ -376,13 +483,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return selftest.main(rest)
         if args.command == "maketx":
             return _cmd_maketx(args)
+        if args.command == "upgrade":
+            return _cmd_upgrade(args)
         return _cmd_textures(args)
     except (CLIError, SceneError) as e:
         sub = parser._subparsers._group_actions[0].choices[args.command]
         sub.error(str(e))  # exits with status 2
     except RuntimeError as e:  # Mitsuba's own errors (scene loading, rendering)
-        from .bench import root_message
-        print(f"mi-ellipse {args.command}: error: {root_message(e)}", file=sys.stderr)
+        print(f"mi-ellipse {args.command}: error: {_one_line(e, getattr(args, 'scene', None))}",
+              file=sys.stderr)
         return 1
     return 1
 

@@ -48,7 +48,7 @@ def hardest_window(err2: np.ndarray, w: int, h: int) -> Tuple[int, int, int, int
     return int(x), int(y), w, h
 
 
-def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: int = 1,
+def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
                 params: Mapping[str, str] = {},
                 builtin: Sequence[Tuple[str, int]] = DEFAULT_BUILTIN,
                 ref_spec: ReferenceSpec = ReferenceSpec(), cache_dir: Optional[Path] = None,
@@ -57,14 +57,15 @@ def run_compare(scene_path: Path, out_dir: Path, filters: Sequence[str], spp: in
     """Render ``filters`` (ellipse_bitmap filter types, or bitmap ones for a scene
     without ellipse_bitmap) at ``spp``, the ``builtin`` baselines and the
     ``peers`` (``oiio:default``); write the figures and tables; return the
-    records."""
+    records. ``scene_path`` is a file or a :class:`SceneFile` (e.g. one
+    :func:`mi_ellipse.scenes.upgraded`)."""
     from tqdm import tqdm
     from .figures import crops, error_maps, side_by_side
     from .images import write_exr, write_png
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sf = SceneFile.read(scene_path)
+    sf = scene_path if isinstance(scene_path, SceneFile) else SceneFile.read(scene_path)
     p = sf.params(params)
     plugin = ELLIPSE_TEXTURE if sf.uses_ellipse else "bitmap"
     runs = [(Method(f"{plugin}:{ft}"), spp) for ft in filters]

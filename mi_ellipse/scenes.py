@@ -6,7 +6,8 @@ parameters). :func:`builtin_twin` rewrites such a scene for Mitsuba's own
 ``bitmap`` and ``path`` — same geometry, camera and texture mapping, the
 ellipse-only properties dropped — so that a comparison never depends on two
 hand-written files staying in sync (``plane_builtin.xml`` is checked against it
-by a test). :func:`supersampled` turns a twin into the converged reference's
+by a test); :func:`upgraded` goes the other way, for a user's Mitsuba scene
+(``mi-ellipse compare``). :func:`supersampled` turns a twin into the converged reference's
 scene: the film ``k``× larger in each axis with a box pixel filter.
 """
 from __future__ import annotations
@@ -22,9 +23,11 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .upgrade import rebase_filenames, upgrade_tree
+
 __all__ = [
     "ELLIPSE_TEXTURE", "ELLIPSE_INTEGRATOR", "BUILTIN_FILTERS", "ELLIPSE_FILTERS",
-    "SceneFile", "SceneError", "builtin_twin", "supersampled", "load_scene",
+    "SceneFile", "SceneError", "builtin_twin", "upgraded", "supersampled", "load_scene",
     "render_timed", "filter_times", "release_scenes", "plugins_available", "repo_scene",
 ]
 
@@ -157,12 +160,7 @@ class SceneFile:
 
 def _absolute_filenames(scene: SceneFile) -> None:
     """Make relative ``filename`` values absolute (the copy loads from a string)."""
-    for e in scene.tree.iter():
-        is_file = (e.tag == "string" and e.get("name") == "filename") or e.tag == "include"
-        key = "value" if e.tag == "string" else "filename"
-        value = e.get(key)
-        if is_file and value and "$" not in value and not Path(value).is_absolute():
-            e.set(key, str((scene.path.parent / value).resolve()))
+    rebase_filenames(scene.tree.getroot(), scene.path.parent)
 
 
 def builtin_twin(scene: SceneFile) -> SceneFile:
@@ -206,6 +204,20 @@ def builtin_twin(scene: SceneFile) -> SceneFile:
         elif d.get("name") in filter_params and d.get("value") not in BUILTIN_FILTERS:
             d.set("value", "bilinear")
     return twin
+
+
+def upgraded(scene: SceneFile, filter_type: str = "ewa") -> SceneFile:
+    """The scene with our ``ellipse_bitmap``/``ellipse_path`` in place of
+    Mitsuba's ``bitmap``/``path`` (:func:`mi_ellipse.upgrade.upgrade_tree`):
+    the reverse of :func:`builtin_twin`. Every upgraded texture that was
+    ``bilinear`` follows the scene parameter ``filter_type`` (declared with
+    default ``filter_type`` when the scene has none), so the benchmark can
+    switch it. Warns (:class:`mi_ellipse.upgrade.UpgradeWarning`) about an
+    integrator without a footprint-carrying twin."""
+    out = SceneFile(path=scene.path, tree=copy.deepcopy(scene.tree), name=scene.name,
+                    derived=True)
+    upgrade_tree(out.tree.getroot(), filter_type=filter_type)
+    return out
 
 
 def supersampled(scene: SceneFile, params: Mapping[str, str], k: int) -> SceneFile:

@@ -16,6 +16,7 @@ import pytest
 
 from mi_ellipse.cli import main
 from mi_ellipse.scenes import SceneFile, builtin_twin, supersampled
+from mi_ellipse.testing import images_close  # noqa: F401  (fixture)
 from mi_ellipse.textures import TEXTURES, checker, ensure_scene_textures, zoneplate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -59,7 +60,7 @@ def test02_semantic_errors(capsys, tmp_path):
     err = usage_error(capsys, ["render", str(PLANE), "--variant", "cpu_rgb",
                                "-o", str(tmp_path / "x.png")])
     assert "unknown variant 'cpu_rgb'" in err and "llvm_ad_rgb" in err
-    err = usage_error(capsys, ["compare", str(PLANE_BUILTIN), "--filters", "ewa",
+    err = usage_error(capsys, ["compare", str(PLANE_BUILTIN), "--no-upgrade", "--filters", "ewa",
                                "-o", str(tmp_path)])
     assert "no filter type ewa" in err and "nearest,bilinear" in err
     err = usage_error(capsys, ["bench", "--methods", "bitmap:ewa", "--scene", str(PLANE),
@@ -193,7 +194,7 @@ def test09_compare_end_to_end(tmp_path):
         ("ellipse_bitmap:bilinear", 1), ("ellipse_bitmap:ewa", 1), ("bitmap:bilinear", 2)}
 
 
-def test09b_tunnel_cylinder_projection_is_its_uv(tmp_path):
+def test09b_tunnel_cylinder_projection_is_its_uv(tmp_path, images_close):
     """tunnel.xml's projection_transform makes the cylinder projection give
     the shape's own uv (so Mitsuba's bitmap is a valid reference for both)."""
     from mi_ellipse.images import read_exr
@@ -205,7 +206,7 @@ def test09b_tunnel_cylinder_projection_is_its_uv(tmp_path):
                      "-D", "filter_type=ewa", "-o", str(out)]) == 0
         imgs[proj] = read_exr(out)[0]["RGB"]
     assert imgs["uv"].mean() > 0.1
-    assert np.sqrt(np.mean((imgs["uv"] - imgs["cylinder"]) ** 2)) < 1e-3
+    images_close(imgs["cylinder"], imgs["uv"], rmse=1e-3)
 
 
 def test10_python_dash_m(tmp_path):
@@ -217,3 +218,80 @@ def test10_python_dash_m(tmp_path):
     run = subprocess.run([sys.executable, "-m", "mi_ellipse", "render"],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "SCENE" in run.stderr
+
+
+# ------------------------------------------------------------------ readable errors
+def _line_of(path, text):
+    return next(i for i, line in enumerate(path.read_text().splitlines(), 1) if text in line)
+
+
+@pytest.mark.parametrize("scene, define, expected", [
+    (PLANE, "filter_type=gauss", 'ellipse_bitmap: invalid filter_type "gauss", must be one of: '
+     '"nearest", "bilinear", "trilinear", "anisotropic", or "ewa"!'),
+    (PLANE, "radius=-1", "ellipse_bitmap: parameter 'radius' = -1.0 is out of range, it must "
+     "be finite and > 0 and <= 10000"),
+    (PLANE_BUILTIN, "filter_type=gauss", 'bitmap: Invalid filter type "gauss", must be one of: '
+     '"nearest", or "bilinear"!'),
+])
+def test11_plugin_error_is_one_line(capsys, tmp_path, scene, define, expected):
+    """The scene file and line, the plugin, the parameter and its legal values:
+    one line, no traceback, a non-zero exit."""
+    status = main(["render", str(scene), "-D", define, "-D", "res=8",
+                   "-o", str(tmp_path / "x.png")])
+    err = capsys.readouterr().err
+    assert status == 1 and not (tmp_path / "x.png").exists()
+    line = _line_of(scene, 'type="ellipse_bitmap"' if scene == PLANE else 'type="bitmap"')
+    assert err == f"mi-ellipse render: error: {scene}:{line}: {expected}\n"
+
+
+def test12_file_error_is_one_line(capsys, tmp_path):
+    assert main(["render", str(PLANE), "-D", "max_eccentricity=abc", "-D", "res=8",
+                 "-o", str(tmp_path / "x.png")]) == 1
+    line = _line_of(PLANE, 'name="max_eccentricity" value="$max_eccentricity"')
+    assert capsys.readouterr().err == (f"mi-ellipse render: error: {PLANE}:{line}: could not "
+                                       'parse floating point value "abc"\n')
+
+
+# ------------------------------------------------------------------ a Mitsuba scene
+def test13_upgrade_command(tmp_path, capsys, images_close):
+    """mi-ellipse upgrade of plane_builtin.xml renders as plane.xml, from
+    another folder (its texture path rewritten)."""
+    from mi_ellipse.images import read_exr
+    out = tmp_path / "mine" / "plane_ellipse.xml"
+    assert main(["upgrade", str(PLANE_BUILTIN), str(out)]) == 0
+    assert capsys.readouterr().out == f"{out}: 1 bitmap -> ellipse_bitmap, 1 path -> ellipse_path\n"
+    # (ewa and bilinear: plane.xml's radius is ewa's default, not the other filters')
+    for ft in ("ewa", "bilinear"):
+        for scene, name in ((out, "upgraded"), (PLANE, "plane")):
+            assert main(["render", str(scene), "-D", "res=16", "-D", f"filter_type={ft}",
+                         "-o", str(tmp_path / f"{name}.exr")]) == 0
+        images = [read_exr(tmp_path / f"{n}.exr")[0]["RGB"] for n in ("upgraded", "plane")]
+        assert images[1].mean() > 0.1
+        images_close(images[0], images[1], rmse=1e-6, name=ft)
+    # A scene whose integrator has no twin: written, with a warning naming it.
+    volpath = tmp_path / "volpath.xml"
+    volpath.write_text(PLANE_BUILTIN.read_text().replace('type="path"', 'type="volpath"'))
+    assert main(["upgrade", str(volpath), str(tmp_path / "v.xml")]) == 0
+    captured = capsys.readouterr()
+    assert 'mi-ellipse upgrade: warning: upgrade_file(): integrator "volpath" has no ' \
+        'footprint-carrying twin' in captured.err
+    assert "1 bitmap -> ellipse_bitmap, 0 path -> ellipse_path" in captured.out
+    err = usage_error(capsys, ["upgrade", str(tmp_path / "nope.xml"), str(tmp_path / "o.xml")])
+    assert "scene file not found" in err
+    assert "must end in .xml" in usage_error(capsys, ["upgrade", str(PLANE_BUILTIN), "o.exr"])
+    assert "invalid choice: 'gauss'" in usage_error(
+        capsys, ["upgrade", str(PLANE_BUILTIN), "o.xml", "--filter-type", "gauss"])
+
+
+def test14_compare_upgrades_a_mitsuba_scene(tmp_path, capsys):
+    """compare on a Mitsuba-only scene shows our filters against Mitsuba's."""
+    out = tmp_path / "cmp"
+    assert main(["compare", str(PLANE_BUILTIN), "-D", "res=16", "--filters", "ewa",
+                 "--builtin", "bilinear@2", "--ref-spp", "32", "--cache",
+                 str(tmp_path / "cache"), "-o", str(out), "--no-progress"]) == 0
+    assert "uses Mitsuba's bitmap only; comparing it upgraded" in capsys.readouterr().err
+    records = json.loads((out / "compare.json").read_text())
+    assert {(r["method"], r["spp"]) for r in records} == {
+        ("ellipse_bitmap:ewa", 1), ("bitmap:bilinear", 2)}
+    box = {r["method"]: r["rmse"] for r in records if r["reference"] == "box"}
+    assert box["ellipse_bitmap:ewa"] < box["bitmap:bilinear"]  # EWA at 1 spp beats 2 spp
