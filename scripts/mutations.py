@@ -50,12 +50,12 @@ class Mutation:
 
 
 # The strata code of plugins/ellipse_path.py is being rewritten (issue 13:
-# n_x x n_y strata for every spp). When it lands, update OLD/NEW here: the
+# n_x x n_y strata for every spp). When it changes, update OLD/NEW here: the
 # bug is "each stratum keeps the full pixel's footprint" (no 1/n shrink).
 STRATA = Mutation(
     "strata_not_shrunk", "plugins/ellipse_path.py",
-    old="exponent = 0.5  # each stratum's footprint: 1/sqrt(spp) of the pixel",
-    new="exponent = 0.0  # MUTATION: strata keep full-pixel footprints",
+    old="fp_scale = (1.0 / strata[0], 1.0 / strata[1])",
+    new="fp_scale = (1.0, 1.0)  # MUTATION: strata keep full-pixel footprints",
     tests=PATH_TESTS, why="issue 15 table: strata footprints not shrunk")
 
 MUTATIONS = [
@@ -92,8 +92,8 @@ MUTATIONS = [
              "e = clamp_eccentricity(e, max_ecc)\n        lvl = level_of(e.minor, 0.5 * max_minor, self.level_count)\n        l0 = dr.floor(lvl)",
              FILTER_TESTS, "EWA one level too coarse"),
     Mutation("ewa_levels_not_blended", "mi_ellipse/filters.py",
-             "return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)",
-             "return blend(v0, v1, dr.select(run1, 0.0, 0.0)), mi.UInt32(n0 + n1)",
+             "run1 = run & (t > 0)\n            ref1, acc1, wsum1, n1 = self.ewa_level(",
+             "run1 = run & (t > 2.0)\n            ref1, acc1, wsum1, n1 = self.ewa_level(",
              FILTER_TESTS, "EWA uses the finer level only (pops)"),
     Mutation("ewa_not_truncated", "mi_ellipse/filters.py",
              "w_edge = dr.exp(-alpha)", "w_edge = dr.exp(-alpha) * 0.5",
@@ -157,8 +157,8 @@ MUTATIONS = [
              "d_refr = eta_rel * dd + dmu * n + mu * dn", "d_refr = dd + dmu * n + mu * dn",
              PATH_TESTS, "refracted direction change without the IOR ratio"),
     Mutation("spp_exponent_sign", "plugins/ellipse_path.py",
-             "fp_scale = float(sampler.sample_count()) ** -exponent",
-             "fp_scale = float(sampler.sample_count()) ** exponent",
+             "scale = float(sampler.sample_count()) ** -self.spp_exponent if differentials",
+             "scale = float(sampler.sample_count()) ** self.spp_exponent if differentials",
              PATH_TESTS, "footprints grow with spp"),
 ]
 
