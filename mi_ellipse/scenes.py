@@ -288,6 +288,9 @@ def load_scene(scene: SceneFile, params: Mapping[str, str] = {}):
         return mi.load_file(str(scene.path), **kwargs)
     text = SceneFile(path=scene.path, tree=copy.deepcopy(scene.tree), name=scene.name)
     _absolute_filenames(text)
+    # A parameter given at its default keeps the default's rebased file name.
+    rebased = text.defaults
+    kwargs = {k: rebased[k] if v == declared[k] else v for k, v in kwargs.items()}
     return mi.load_string(text.to_xml(), **kwargs)
 
 

@@ -248,6 +248,9 @@ def test05_xml_file_nested_references_filenames(nested_xml, tmp_path, variant_ll
     assert theirs.mean() > 0.01
     images_close(render(ours, spp=4), theirs, rmse=1e-5)
     assert np.all(np.isfinite(render(mi.load_file(str(out)), spp=4)))  # ewa
+    # In memory (what compare loads): a file-name parameter given at its
+    # default is the default, made absolute (not relative to the working folder).
+    assert load_scene(upgraded(SceneFile.read(nested_xml)), {"normals": "tex/n.exr"})
     with pytest.raises(ValueError, match="is the input"):
         upgrade_file(nested_xml, nested_xml)
 
