@@ -33,7 +33,7 @@ from .images import write_exr
 from .metrics import flip_map
 from .metrics import rmse as rmse_of
 
-__all__ = ["assert_images_close", "as_image", "images_close"]
+__all__ = ["assert_images_close", "as_image"]  # and images_close, where pytest is installed
 
 
 def as_image(image, what: str = "image") -> np.ndarray:
@@ -221,6 +221,8 @@ except ImportError:  # pragma: no cover
     pytest = None
 
 if pytest is not None:
+    __all__.append("images_close")
+
     @pytest.fixture
     def images_close(tmp_path):
         """:func:`assert_images_close` writing its failure images into the
