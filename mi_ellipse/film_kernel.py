@@ -25,7 +25,7 @@ vanishes it keeps ``K D`` at most ``F`` (those frequencies are ones the film
 itself removes), and truncates the kernel to the shortest support whose
 splat identity holds to :data:`IDENTITY_TOLERANCE`. :class:`AxisTable`
 tabulates it in *stratum units* (the integrator scales the uv partials by the
-stratum size) for a range of Gaussian blurs: a texel's weight is the kernel
+stratum size) for a range of blurs by a triangle: a texel's weight is the kernel
 blurred by the texel's own reconstruction (its tent, or its box extent on
 coarser levels) projected onto the screen axis, so that a box kernel's edge
 is integrated over each texel instead of point-sampled.
@@ -43,9 +43,11 @@ import numpy as np
 #: Table resolution in samples per stratum (the lookup interpolates linearly).
 TABLE_STEPS = 64
 #: Rows of the blur family: sigma = BLUR_MAX (r / (BLUR_ROWS - 1))^2 strata,
-#: fine where a box kernel's edge needs it (small blurs).
+#: fine where a box kernel's edge needs it (small blurs). Up to BLUR_MAX a
+#: texel may be larger than the stratum (the blurred kernel then tends to
+#: the texel's tent: bilinear interpolation); beyond, lookups magnify.
 BLUR_ROWS = 33
-BLUR_MAX = 1.0
+BLUR_MAX = 4.0
 
 
 def blur_row(sigma):
@@ -60,7 +62,6 @@ MAX_SUPPORT = 3.0
 
 _FINE = 64                        # identity test points per stratum
 _SMOOTHNESS = 1e-3                # weight of the kernel's curvature penalty
-_SQRT2 = math.sqrt(2.0)
 
 
 def lattice_offset(n: int) -> float:
@@ -165,25 +166,34 @@ def _box_kernel():
     return u, k, 0.5, 0.0
 
 
+def _triangle_cdf(x, h):
+    """CDF of the unit-area triangle of half-width ``h``."""
+    x = np.clip(np.asarray(x, np.float64), -h, h)
+    left = (x + h) ** 2 / (2 * h * h)
+    right = 1.0 - (h - x) ** 2 / (2 * h * h)
+    return np.where(x < 0, left, right)
+
+
 def blurred(u: np.ndarray, k: np.ndarray, sigma: float, is_box: bool,
             grid: np.ndarray) -> np.ndarray:
-    """``k`` convolved with a unit-area Gaussian of std ``sigma`` (strata),
-    evaluated on ``grid``. The box is done in closed form (erf)."""
+    """``k`` convolved with the unit-area triangle of std ``sigma`` (strata;
+    half-width sqrt(6) sigma), evaluated on ``grid``: a texel's bilinear
+    tent seen along one screen axis is such a triangle when the axis runs
+    along a texel axis, and has its variance otherwise. The box is done in
+    closed form."""
+    half = math.sqrt(6.0) * sigma
     if is_box:
         if sigma <= 0:
             return np.where(np.abs(grid) < 0.5, 1.0, np.where(np.abs(grid) == 0.5, 0.5, 0.0))
-        from math import erf
-        e = np.vectorize(erf)
-        s = sigma * _SQRT2
-        return 0.5 * (e((grid + 0.5) / s) - e((grid - 0.5) / s))
+        return _triangle_cdf(grid + 0.5, half) - _triangle_cdf(grid - 0.5, half)
     h = u[1] - u[0]
-    if sigma > 0:
-        m = int(math.ceil(4 * sigma / h))
+    if half > h:
+        m = int(math.ceil(half / h))
         x = np.arange(-m, m + 1) * h
-        g = np.exp(-0.5 * (x / sigma) ** 2)
-        g /= g.sum()
+        tri = np.maximum(1.0 - np.abs(x) / half, 0.0)
+        tri /= tri.sum()
         pad = np.concatenate([np.zeros(m), k, np.zeros(m)])
-        kb = np.convolve(pad, g, mode="same")
+        kb = np.convolve(pad, tri, mode="same")
         ub = np.concatenate([u[0] - h * np.arange(m, 0, -1), u, u[-1] + h * np.arange(1, m + 1)])
     else:
         kb, ub = k, u
@@ -196,14 +206,14 @@ class AxisTable:
     ``blurs[r]`` at ``u = -extent + i * step``.
 
     ``support`` is the unblurred kernel's half-width; a blur of std sigma
-    widens it to ``support + 3 sigma`` (the loop's bound)."""
+    widens it to ``support + sqrt(6) sigma`` (the loop's bound)."""
 
     def __init__(self, u, k, support: float, is_box: bool, error: float):
         self.support = float(support)
         self.error = float(error)
         self.step = 1.0 / TABLE_STEPS
         self.blurs = BLUR_MAX * (np.arange(BLUR_ROWS) / (BLUR_ROWS - 1)) ** 2
-        self.extent = math.ceil((support + 3.0 * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS
+        self.extent = math.ceil((support + math.sqrt(6.0) * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS
         grid = np.arange(-self.extent, self.extent + 0.5 * self.step, self.step)
         self.size = len(grid)
         rows = [blurred(u, k, sigma, is_box, grid) for sigma in self.blurs]

@@ -590,14 +590,17 @@ class Lookups:
             1.0 / 6.0 if lvl == 0 else 1.0 / 12.0)
         blur_x = dr.sqrt(var * dr.fma(m00, m00, m01 * m01))
         blur_y = dr.sqrt(var * dr.fma(m10, m10, m11 * m11))
-        row_x = mi.UInt32(dr.minimum(dr.round(dr.sqrt(blur_x * (1.0 / BLUR_MAX))
-                                              * (BLUR_ROWS - 1)), BLUR_ROWS - 1))
-        row_y = mi.UInt32(dr.minimum(dr.round(dr.sqrt(blur_y * (1.0 / BLUR_MAX))
-                                              * (BLUR_ROWS - 1)), BLUR_ROWS - 1))
-        base_x = row_x * kx_tab.size
-        base_y = kernel.y_offset + row_y * ky_tab.size
-        rx = dr.minimum(kx_tab.support + 3.0 * blur_x, kx_tab.extent)
-        ry = dr.minimum(ky_tab.support + 3.0 * blur_y, ky_tab.extent)
+        # Rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2: the two around
+        # this lookup's blur, blended (a nearest row put box edges ~1e-3 off).
+        def rows(blur, size, start):
+            r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
+                           float(BLUR_ROWS - 1))
+            r0 = dr.minimum(dr.floor(r), float(BLUR_ROWS - 2))
+            return start + mi.UInt32(r0) * size, r - r0
+        base_x, frac_x = rows(blur_x, kx_tab.size, 0)
+        base_y, frac_y = rows(blur_y, ky_tab.size, kernel.y_offset)
+        rx = dr.minimum(kx_tab.support + math.sqrt(6.0) * blur_x, kx_tab.extent)
+        ry = dr.minimum(ky_tab.support + math.sqrt(6.0) * blur_y, ky_tab.extent)
         # Half-extents of the support's bounding box (level texels).
         ex = dr.fma(dr.abs(f00), rx, dr.abs(f01) * ry)
         ey = dr.fma(dr.abs(f10), rx, dr.abs(f11) * ry)
@@ -648,10 +651,13 @@ class Lookups:
         def body(s, s_end, t, acc, wsum, *count):
             inside = s <= s_end
             ds, dt = s - cs, t - ct
-            kx = self._kernel_at(buf, dr.fma(msx, ds, mtx * dt), kx_tab.extent, kx_tab.size,
-                                 base_x)
-            ky = self._kernel_at(buf, dr.fma(msy, ds, mty * dt), ky_tab.extent, ky_tab.size,
-                                 base_y)
+            px, py = dr.fma(msx, ds, mtx * dt), dr.fma(msy, ds, mty * dt)
+            kx = blend(self._kernel_at(buf, px, kx_tab.extent, kx_tab.size, base_x),
+                       self._kernel_at(buf, px, kx_tab.extent, kx_tab.size,
+                                       base_x + kx_tab.size), frac_x)
+            ky = blend(self._kernel_at(buf, py, ky_tab.extent, ky_tab.size, base_y),
+                       self._kernel_at(buf, py, ky_tab.extent, ky_tab.size,
+                                       base_y + ky_tab.size), frac_y)
             w = dr.select(inside, kx * ky, 0.0)
             line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
             idx = line + mi.UInt32(self.wrap(s, ns, inv_ns)) * stride_s

@@ -1,0 +1,129 @@
+"""Renders with film-matched kernels against closed-form film integrals
+(issue 13): an orthographic camera over a textured emissive plane, where the
+pixel -> uv map is affine, so the film's reference is an integral of the
+bilinear texture computed here in numpy (dense sub-samples), not a render.
+"""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_ellipse.film_kernel import strata
+
+RES = (16, 12)
+TEX = 96           # texels across the plane [-1, 1]^2; the view is 1 wide: 3 texels a pixel
+
+
+def _scene(rfilter, data, spp, **tex):
+    T = mi.ScalarTransform4f
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "ellipse_path", "max_depth": 1},
+        "sensor": {"type": "orthographic",
+                   "to_world": T().look_at(origin=[0.03, 0.02, 2], target=[0.03, 0.02, 0],
+                                           up=[0, 1, 0]) @ T().scale([0.5, 0.5, 1]),
+                   "sampler": {"type": "independent", "sample_count": spp},
+                   "film": {"type": "hdrfilm", "width": RES[0], "height": RES[1],
+                            "pixel_format": "rgb", "rfilter": {"type": rfilter}}},
+        "plane": {"type": "rectangle",
+                  "emitter": {"type": "area", "radiance": {
+                      "type": "ellipse_bitmap", "data": mi.TensorXf(data), "raw": True,
+                      "filter_type": "ewa", "max_minor_texels": 1e4, **tex}}}})
+
+
+def _uv_map(scene):
+    """The affine film -> uv map, from three of the sensor's own rays
+    (film position in pixels -> uv)."""
+    sensor = scene.sensors()[0]
+    pts = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0)]
+    uvs = []
+    for x, y in pts:
+        ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(x, y), mi.Point2f(0.5))
+        si = scene.ray_intersect(ray)
+        uvs.append(np.array([si.uv.x[0], si.uv.y[0]], np.float64))
+    o = uvs[0]
+    ax = (uvs[1] - o) / RES[0]
+    ay = (uvs[2] - o) / RES[1]
+    return lambda px, py: o[:, None] + np.outer(ax, px) + np.outer(ay, py)
+
+
+def _bilinear(data, uv):
+    h, w = data.shape[:2]
+    x, y = uv[0] * w - 0.5, uv[1] * h - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    g = lambda i, j: data[np.mod(j, h), np.mod(i, w)]
+    return ((1 - fx) * (1 - fy) * g(x0, y0) + fx * (1 - fy) * g(x0 + 1, y0)
+            + (1 - fx) * fy * g(x0, y0 + 1) + fx * fy * g(x0 + 1, y0 + 1))
+
+
+def _film_reference(scene, data, weight, radius, sub=24):
+    """Each pixel: the bilinear texture weighted by weight(dx) weight(dy)
+    over the filter's support around the pixel centre (sub-samples per
+    pixel and axis), normalised."""
+    uv_of = _uv_map(scene)
+    offs = (np.arange(-radius * sub, radius * sub) + 0.5) / sub
+    wx = weight(offs)
+    out = np.zeros((RES[1], RES[0], data.shape[2]))
+    OX, OY = np.meshgrid(offs, offs)
+    W = (wx[None, :] * wx[:, None]).ravel()
+    for j in range(RES[1]):
+        for i in range(RES[0]):
+            vals = _bilinear(data, uv_of(i + 0.5 + OX.ravel(), j + 0.5 + OY.ravel()))
+            out[j, i] = (W[:, None] * vals).sum(0) / W.sum()
+    return out
+
+
+def _data(seed=3):
+    return np.random.default_rng(seed).random((TEX, TEX, 1)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def box_reference():
+    mi.set_variant("llvm_ad_rgb")
+    import mi_ellipse
+    mi_ellipse.register()
+    data = _data()
+    scene = _scene("box", data, 1)
+    return data, _film_reference(scene, data, lambda d: (np.abs(d) < 0.5) * 1.0, 0.5, sub=48)
+
+
+@pytest.mark.parametrize("spp", list(range(1, 17)))
+def test01_box_film_tiles_every_spp(variant_llvm_ad_rgb, box_reference, spp):
+    """Box film: for every spp in 1..16 the render (nx x ny strata, each
+    footprint its stratum, the stratum's box kernel) equals the exact box
+    integral of each pixel."""
+    data, ref = box_reference
+    img = np.array(mi.render(_scene("box", data, spp), spp=spp), np.float64)[..., :1]
+    err = np.max(np.abs(img - ref))
+    assert err <= 1e-3, (spp, strata(spp), err)
+
+
+def test02_box_film_point_samples_would_fail(variant_llvm_ad_rgb, box_reference):
+    """The tolerance means something: a bilinear render at 4 spp (stratum
+    centres, no filtering) misses the box integral by far more."""
+    data, ref = box_reference
+    img = np.array(mi.render(_scene("box", data, 4, filter_type="bilinear"), spp=4),
+                   np.float64)[..., :1]
+    assert np.max(np.abs(img - ref)) > 2e-2
+
+
+@pytest.mark.parametrize("rfilter", ["gaussian", "tent"])
+def test03_film_kernel_at_1spp_converges_to_the_film(variant_llvm_ad_rgb, rfilter):
+    """Gaussian (and tent) film: one sample per pixel through the film's
+    kernel gives the film's converged image (random texels: content up to
+    the texture's Nyquist rate); the Gaussian EWA kernel does not."""
+    data = _data(7)
+    rf = mi.load_dict({"type": rfilter})
+    weight = lambda d: np.array([rf.eval(float(v)) for v in d])
+    ref = _film_reference(_scene(rfilter, data, 1), data, weight, rf.radius())
+    img = np.array(mi.render(_scene(rfilter, data, 1), spp=1), np.float64)[..., :1]
+    # Interior pixels: the film splats no samples from outside the image
+    # (sample_border is off), so the edge pixels' filters are cut there.
+    b = int(np.ceil(rf.radius()))
+    inner = (slice(b, -b), slice(b, -b))
+    err = np.max(np.abs(img - ref)[inner])
+    assert err <= 2e-3, err
+    gauss = np.array(mi.render(_scene(rfilter, data, 1, kernel="gaussian"), spp=1),
+                     np.float64)[..., :1]
+    assert np.max(np.abs(gauss - ref)[inner]) > 5 * err
