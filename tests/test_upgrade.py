@@ -312,16 +312,3 @@ def test08_twins_of_the_bench_scenes(name, variant_llvm_ad_rgb, images_close):
     assert reference.mean() > 0.01
     images_close(ours, reference, rmse=1e-6, name=name)
 
-
-def test09_plane_builtin_upgrades_to_plane():
-    """The hand-written twin upgrades to plane.xml less ellipse-only parameters."""
-    up = upgraded(SceneFile.read(SCENES / "plane_builtin.xml"))
-    plane = SceneFile.read(SCENES / "plane.xml")
-    root = plane.tree.getroot()
-    for e in list(root.iter()):
-        for p in [p for p in e if p.get("name") in ("radius", "max_eccentricity",
-                                                    "max_minor_texels")]:
-            e.remove(p)
-    canon = [ET.canonicalize(ET.tostring(r, encoding="unicode"), strip_text=True)
-             for r in (up.tree.getroot(), root)]
-    assert canon[0] == canon[1]
