@@ -17,6 +17,8 @@
 <scene version="3.0.0">
     <default name="filter_type" value="ewa"/>
     <default name="spp" value="1"/>
+    <default name="rfilter" value="box"/>
+    <default name="kernel" value="film"/>
     <default name="res" value="256"/>
     <default name="res_y" value="192"/>
     <default name="radius" value="0.8"/>
@@ -40,7 +42,7 @@
             <integer name="width" value="$res"/>
             <integer name="height" value="$res_y"/>
             <string name="pixel_format" value="rgb"/>
-            <rfilter type="box"/>
+            <rfilter type="$rfilter"/>
         </film>
     </sensor>
 
@@ -65,6 +67,7 @@
             <texture name="radiance" type="ellipse_bitmap">
                 <string name="filename" value="../cache/textures/checker.png"/>
                 <string name="filter_type" value="$filter_type"/>
+                <string name="kernel" value="$kernel"/>
                 <float name="radius" value="$radius"/>
                 <float name="max_eccentricity" value="$max_eccentricity"/>
                 <float name="max_minor_texels" value="$max_minor_texels"/>

@@ -18,6 +18,7 @@
 <scene version="3.0.0">
     <default name="filter_type" value="bilinear"/>
     <default name="spp" value="1"/>
+    <default name="rfilter" value="box"/>
     <default name="res" value="256"/>
     <default name="res_y" value="192"/>
 
@@ -38,7 +39,7 @@
             <integer name="width" value="$res"/>
             <integer name="height" value="$res_y"/>
             <string name="pixel_format" value="rgb"/>
-            <rfilter type="box"/>
+            <rfilter type="$rfilter"/>
         </film>
     </sensor>
 
