@@ -94,13 +94,14 @@ def test04_plane_builtin_is_the_twin_of_plane():
 def test05_bench_scenes_declare_the_parameters(name):
     sf = SceneFile.read(SCENES / name)
     for key in ("filter_type", "spp", "res", "res_y", "radius", "max_eccentricity",
-                "max_minor_texels"):
+                "max_minor_texels", "rfilter", "kernel"):
         assert key in sf.defaults
     assert sf.uses_ellipse and sf.rfilter_types() == ["box"]
     assert sf.film_size(sf.params({"res": 64})) == (64, 48)  # aspect kept
     twin = builtin_twin(sf)
     assert not twin.uses_ellipse and "ellipse_path" not in twin.plugin_types()
-    assert set(twin.defaults) == {"filter_type", "spp", "res", "res_y"}
+    # The film stays the scene's (a parameter), our texture's kernel goes.
+    assert set(twin.defaults) == {"filter_type", "spp", "res", "res_y", "rfilter"}
     assert twin.defaults["filter_type"] == "bilinear"
     ss = supersampled(twin, {}, 4)
     assert ss.film_size({}) == (1024, 768) and ss.rfilter_types() == ["box"]
