@@ -134,6 +134,21 @@ def _define_class():
              local frame: plane z=0 with uv = (x, y); cylinder/sphere axis z,
              u the angle around it, v = z or the polar angle / pi).
              (Default: identity)
+         * - kernel
+           - |string|
+           - ``ewa``'s screen-space kernel. ``film`` (default): the kernel the
+             integrator reports for its film and strata
+             (:mod:`mi_ellipse.film_kernel`; ``ellipse_path`` does), so that
+             the film's own accumulation converges to the film's reference:
+             the stratum's box for a ``box`` film, a cardinal-like kernel for
+             Mitsuba's default ``gaussian``; any rfilter through its ``eval``.
+             Where none is reported (footprints set by hand, jittered
+             samples), the Gaussian below. ``gaussian``: mental ray's circle of
+             ``radius`` pixels with ``alpha``, the seed's filter. Measured
+             (``scripts/film_bench.py``, plane, 1 spp, each film against its
+             own 2048-spp reference): box film 0.0147 (film) vs 0.0265
+             (gaussian), gaussian film 0.0096 vs (see docs/film_bench_run.txt).
+             (Default: ``film``)
          * - radius
            - |float|
            - Radius in pixels of the circle around the sampling location that

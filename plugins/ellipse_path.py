@@ -218,13 +218,15 @@ def _define_class():
          * - jitter
            - |bool|
            - Jitter the sample positions inside the pixel. When differentials
-             are traced and this is not given: pixel centres at 1 spp (the
-             texture filter already integrates the pixel); for square sample
-             counts n^2 the centres of an n x n grid of strata, each with a
-             footprint spp^-1/2 of the pixel's (unless ``spp_exponent`` is
-             given), which tile the pixel; other counts jittered. Without
-             differentials positions are always jittered, as in ``path``.
-             (Default: unset)
+             are traced and this is not given: every sample count spp = nx x
+             ny (closest to square, nx >= ny: 2 = 2x1, 8 = 4x2, a prime p =
+             p x 1) samples the centres of nx x ny strata, each with its
+             stratum as footprint (the partials scaled by 1/nx and 1/ny,
+             unless ``spp_exponent`` is given), which tile the pixel; 1 spp is
+             the pixel centre. The film's kernel for those strata is reported
+             to ``kernel=film`` textures. ``true``: jittered (no kernel is
+             reported); ``false``: pixel centres. Without differentials
+             positions are always jittered, as in ``path``. (Default: unset)
          * - spp_exponent
            - |float|
            - The footprint given to textures is the per-pixel one times
