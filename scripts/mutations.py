@@ -142,7 +142,7 @@ MUTATIONS = [
     Mutation("rough_glossy_is_camera", "plugins/ellipse_path.py",
              "fp_ok = _not(fp.diffuse) & si.is_valid()", "fp_ok = si.is_valid()",
              PATH_TESTS, "glossy mode keeps footprints after diffuse bounces"),
-    Mutation("rough_camera_origin_change", "plugins/ellipse_path.py",
+    Mutation("rough_camera_not_per_unit_dir", "plugins/ellipse_path.py",
              "cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x) * dr.rcp(fp.scale), dr.norm(fp.dO_x))",
              "cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x), dr.norm(fp.dO_x))",
              PATH_TESTS, "camera approximation's direction change not per unit direction"),

@@ -12,12 +12,13 @@ J J^T (invariant to which two perpendicular directions are taken).
 
 ``rec_probe`` is an emissive texture that records, per call, the partials it
 sees and the geometry (scalar_rgb: Python runs per sample). The camera has
-a 1x1 film and renders pixel centres, so every path starts on the same ray;
-the emitter is out of the camera's view, so every footprint it sees comes
-after one bounce on the floor."""
+a 5x5 film cropped to its corner pixel and renders pixel centres, so every
+path starts on the same ray, off the optical axis (where the per-pixel
+direction change per unit direction differs from the image plane's); the
+emitter is out of the camera's view, so every footprint it sees comes after
+one bounce on the floor."""
 import math
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -26,6 +27,7 @@ import mi_ellipse
 
 FOV = 40.0
 NEAR = 1e-4
+FILM = 5  # pixels across; only the corner pixel (FILM - 1, FILM - 1) is rendered
 CAM_O = np.array([0.0, -4.0, 3.0])
 TARGET = np.array([0.0, 0.0, 0.0])
 _registered = set()
@@ -77,8 +79,10 @@ def _scene(rough, floor_bsdf, spp, **integrator):
                    "to_world": T().look_at(origin=CAM_O.tolist(), target=TARGET.tolist(),
                                            up=[0, 0, 1]),
                    "sampler": {"type": "independent", "sample_count": spp},
-                   "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"}}},
-        "floor": {"type": "rectangle", "to_world": T().scale(3), "bsdf": bsdf},
+                   "film": {"type": "hdrfilm", "width": FILM, "height": FILM,
+                            "crop_offset_x": FILM - 1, "crop_offset_y": FILM - 1,
+                            "crop_width": 1, "crop_height": 1, "rfilter": {"type": "box"}}},
+        "floor": {"type": "rectangle", "to_world": T().scale(10), "bsdf": bsdf},
         # Facing down, above the floor, behind and above the camera's view.
         "light": {"type": "rectangle",
                   "to_world": T().translate([0, 2.5, 3.5]).rotate([1, 0, 0], 180).scale(4),
@@ -98,11 +102,17 @@ def _records(scene, spp, seed=3):
 
 
 def camera_footprint(p, n, dp_du, dp_dv, scale=1.0):
-    """The oracle's J J^T (2x2) at hit ``p``: per pixel, the camera's image
-    plane at distance 1 moves 2 tan(fov/2) (one pixel: the film is 1 wide)."""
+    """The oracle's J J^T (2x2) at hit ``p``. One pixel moves the camera
+    ray on the image plane at distance 1 by 2 tan(fov/2) / FILM; per unit
+    direction that is cos(theta) times less for the pixel's ray at theta
+    from the axis (the corner pixel's centre is 0.8 of the half-width out in
+    x and in y)."""
     axis = (TARGET - CAM_O) / np.linalg.norm(TARGET - CAM_O)
-    cam_o = CAM_O + NEAR * axis               # Mitsuba's rays start at near_clip
-    step = 2.0 * math.tan(math.radians(FOV) / 2.0) * scale
+    cam_o = CAM_O + NEAR * axis  # rays start at near_clip (its tilt: < 1e-5 here)
+    half = math.tan(math.radians(FOV) / 2.0)
+    off = (2.0 * (FILM - 0.5) / FILM - 1.0) * half
+    cos_theta = 1.0 / math.sqrt(1.0 + 2.0 * off * off)
+    step = 2.0 * half / FILM * cos_theta * scale
     v = p - cam_o
     dist = np.linalg.norm(v)
     d = v / dist
