@@ -560,7 +560,7 @@ def test20_scene_1x1_texture(variant_llvm_ad_rgb, filter_type):
 def test21_scene_texel_counts_through_ellipse_path(variant_llvm_ad_rgb, checker):
     """ellipse_path's footprint_texels AOV (a diffuse grazing floor under a
     constant sky): every pixel's EWA work within the documented bound."""
-    tex = _tex(checker, filter_type="ewa", to_uv=T().scale([200, 200, 1]))
+    tex = _tex(checker, filter_type="ewa", kernel="gaussian", to_uv=T().scale([200, 200, 1]))
     scene = mi.load_dict({
         "type": "scene",
         "plane": {"type": "rectangle", "to_world": T().scale([1e3, 1e3, 1]),
