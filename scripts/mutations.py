@@ -37,6 +37,7 @@ PYTHON = ROOT / ".venv" / "bin" / "python"
 FILTER_TESTS = ("tests/test_oracles.py", "tests/test_ewa.py")
 BITMAP_TESTS = ("tests/test_ellipse_bitmap.py",)
 PATH_TESTS = ("tests/test_rough.py", "tests/test_accuracy.py", "tests/test_ellipse_path.py")
+FILM_TESTS = ("tests/test_film_kernel.py", "tests/test_film_renders.py")
 
 
 @dataclass
@@ -56,7 +57,7 @@ STRATA = Mutation(
     "strata_not_shrunk", "plugins/ellipse_path.py",
     old="fp_scale = (1.0 / strata[0], 1.0 / strata[1])",
     new="fp_scale = (1.0, 1.0)  # MUTATION: strata keep full-pixel footprints",
-    tests=PATH_TESTS, why="issue 15 table: strata footprints not shrunk")
+    tests=FILM_TESTS + PATH_TESTS, why="issue 15 table: strata footprints not shrunk")
 
 MUTATIONS = [
     # ---- the issue's table and the chance one
@@ -160,6 +161,25 @@ MUTATIONS = [
              "scale = float(sampler.sample_count()) ** -self.spp_exponent if differentials",
              "scale = float(sampler.sample_count()) ** self.spp_exponent if differentials",
              PATH_TESTS, "footprints grow with spp"),
+    # ---- film-matched kernels (issue 13)
+    Mutation("strata_rows_use_nx", "plugins/ellipse_path.py",
+             "(mi.Float(row) + 0.5) * (1.0 / ny))", "(mi.Float(row) + 0.5) * (1.0 / nx))",
+             FILM_TESTS, "stratum rows placed with the column count"),
+    Mutation("lattice_offset_odd", "mi_ellipse/film_kernel.py",
+             "return 0.0 if n % 2 else 0.5", "return 0.0",
+             FILM_TESTS, "even strata lattices solved as if centred on the pixel"),
+    Mutation("box_kernel_wide", "mi_ellipse/film_kernel.py",
+             "k = np.where(np.abs(u) < 0.5, 1.0, np.where(np.abs(u) == 0.5, 0.5, 0.0))",
+             "k = np.where(np.abs(u) < 0.55, 1.0, np.where(np.abs(u) == 0.55, 0.5, 0.0))",
+             FILM_TESTS, "the box film's kernel 10% wider than its stratum"),
+    Mutation("film_no_texel_blur", "mi_ellipse/filters.py",
+             "blur_x = dr.sqrt(var * dr.fma(m00, m00, m01 * m01))",
+             "blur_x = 0.0 * dr.sqrt(var * dr.fma(m00, m00, m01 * m01))",
+             FILM_TESTS, "the texel's reconstruction ignored on screen x"),
+    Mutation("film_span_axes_swapped", "mi_ellipse/filters.py",
+             "msx, msy = dr.select(along_y, m01, m00), dr.select(along_y, m11, m10)",
+             "msx, msy = dr.select(along_y, m00, m01), dr.select(along_y, m10, m11)",
+             FILM_TESTS, "screen offsets along spans from the wrong column of J^-1"),
 ]
 
 

@@ -127,3 +127,78 @@ def test03_film_kernel_at_1spp_converges_to_the_film(variant_llvm_ad_rgb, rfilte
     gauss = np.array(mi.render(_scene(rfilter, data, 1, kernel="gaussian"), spp=1),
                      np.float64)[..., :1]
     assert np.max(np.abs(gauss - ref)[inner]) > 5 * err
+
+
+# ----------------------------------------------- strata: positions, footprints
+_probes = set()
+
+
+def _register_probe():
+    """``strata_probe``: a footprint texture that returns what it is given,
+    (|du/dx|, |dv/dy|, u^2), per sample."""
+    if mi.variant() in _probes:
+        return
+
+    class StrataProbe(mi.Texture):
+        def __init__(self, props):
+            mi.Texture.__init__(self, props)
+            self.needs_footprint = True
+            self.k = mi.Float(1.0)
+
+        def eval(self, si, active=True):
+            return mi.Color3f(dr.abs(si.duv_dx.x), dr.abs(si.duv_dy.y), si.uv.x * si.uv.x)
+
+        def eval_1(self, si, active=True):
+            return mi.Float(1.0)
+
+        def mean(self):
+            return 1.0
+
+        def traverse(self, cb):
+            cb.put("k", self.k, mi.ParamFlags.NonDifferentiable)
+
+        def parameters_changed(self, keys=[]):
+            pass
+
+    mi.register_texture("strata_probe", lambda props: StrataProbe(props))
+    _probes.add(mi.variant())
+
+
+@pytest.mark.parametrize("spp", [1, 2, 3, 4, 6, 8, 12])
+@pytest.mark.parametrize("jitter", [None, False])
+def test04_strata_positions_and_footprints(variant_llvm_ad_rgb, spp, jitter):
+    """What each sample hands the texture, against the stratum geometry:
+    spp = nx x ny strata; a pixel's mean |du/dx| is the pixel's du/dx / nx,
+    its mean |dv/dy| dv/dy / ny, and its mean u^2 that of the stratum
+    centres, u_c^2 + a^2 (nx^2 - 1) / (12 nx^2) (a = du/dx). jitter=false:
+    pixel centres with full-pixel footprints at every spp."""
+    _register_probe()
+    T = mi.ScalarTransform4f
+    integ = {"type": "ellipse_path", "max_depth": 1}
+    if jitter is not None:
+        integ["jitter"] = jitter
+    scene = mi.load_dict({
+        "type": "scene", "integrator": integ,
+        "sensor": {"type": "orthographic",
+                   "to_world": T().look_at(origin=[0.03, 0.02, 2], target=[0.03, 0.02, 0],
+                                           up=[0, 1, 0]) @ T().scale([0.5, 0.5, 1]),
+                   "sampler": {"type": "independent", "sample_count": spp},
+                   "film": {"type": "hdrfilm", "width": RES[0], "height": RES[1],
+                            "pixel_format": "rgb", "rfilter": {"type": "box"}}},
+        "plane": {"type": "rectangle",
+                  "emitter": {"type": "area", "radiance": {"type": "strata_probe"}}}})
+    img = np.array(mi.render(scene, spp=spp), np.float64)
+    uv_of = _uv_map(scene)
+    px, py = np.meshgrid(np.arange(RES[0]) + 0.5, np.arange(RES[1]) + 0.5)
+    uc = uv_of(px.ravel(), py.ravel())[0].reshape(RES[1], RES[0])
+    a = abs(uv_of(np.array([1.0]), np.array([0.0]))[0, 0] - uv_of(np.array([0.0]),
+                                                                   np.array([0.0]))[0, 0])
+    b = abs(uv_of(np.array([0.0]), np.array([1.0]))[1, 0] - uv_of(np.array([0.0]),
+                                                                   np.array([0.0]))[1, 0])
+    nx, ny = strata(spp) if jitter is None else (1, 1)
+    np.testing.assert_allclose(img[..., 0], a / nx, rtol=1e-4)
+    np.testing.assert_allclose(img[..., 1], b / ny, rtol=1e-4)
+    spread = a * a * (nx * nx - 1) / (12.0 * nx * nx)
+    np.testing.assert_allclose(img[..., 2], uc * uc + spread, rtol=0, atol=2e-6)
+    if nx > 1:  # the spread is seen: pixel centres would fail
+        assert spread > 20 * 2e-6
