@@ -211,6 +211,10 @@ class AxisTable:
     def __init__(self, u, k, support: float, is_box: bool, error: float):
         self.support = float(support)
         self.error = float(error)
+        # A box's edge moves with the blur: lookups blend the two rows
+        # around their blur. For continuous kernels the nearest row is
+        # enough (half the gathers).
+        self.blend_rows = bool(is_box)
         self.step = 1.0 / TABLE_STEPS
         self.blurs = BLUR_MAX * (np.arange(BLUR_ROWS) / (BLUR_ROWS - 1)) ** 2
         self.extent = math.ceil((support + math.sqrt(6.0) * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS
@@ -274,8 +278,14 @@ class FilmKernel:
     the lookups read it: ``tables`` (x, y) and one flat float32 buffer of
     both (``flat``, x rows first). ``name`` says what it came from."""
 
-    def __init__(self, x: AxisTable, y: AxisTable, name: str):
+    def __init__(self, x: AxisTable, y: AxisTable, name: str, strata=(1, 1)):
         self.tables = (x, y)
+        self.strata = tuple(int(v) for v in strata)
+        # The strata's own aspect (nx / ny >= 1): footprints are clamped to
+        # max_eccentricity relative to it, so a 2x1 stratum's footprint is
+        # clamped as the pixel's would be (measured: with the plain clamp,
+        # 2 and 3 spp were 3-4% worse than 1 spp on the plane).
+        self.aspect = max(self.strata) / min(self.strata)
         self.name = name
         self.flat = np.concatenate([x.values.ravel(), y.values.ravel()]).astype(np.float32)
         self.y_offset = x.values.size
@@ -304,4 +314,4 @@ def film_kernel(rfilter, nx: int = 1, ny: int = 1) -> FilmKernel:
     tx = axis_table(f, radius, nx, is_box, key)
     ty = axis_table(f, radius, ny, is_box, key)
     name = key.split("[")[0].strip() or "filter"
-    return FilmKernel(tx, ty, f"{name} {nx}x{ny}")
+    return FilmKernel(tx, ty, f"{name} {nx}x{ny}", (nx, ny))

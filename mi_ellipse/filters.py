@@ -590,15 +590,24 @@ class Lookups:
             1.0 / 6.0 if lvl == 0 else 1.0 / 12.0)
         blur_x = dr.sqrt(var * dr.fma(m00, m00, m01 * m01))
         blur_y = dr.sqrt(var * dr.fma(m10, m10, m11 * m11))
-        # Rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2: the two around
-        # this lookup's blur, blended (a nearest row put box edges ~1e-3 off).
-        def rows(blur, size, start):
+        # Rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2: for a box, the two
+        # around this lookup's blur, blended (the nearest row put its edges
+        # ~1e-3 off); for continuous kernels the nearest row.
+        def rows(blur, tab, start):
             r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
                            float(BLUR_ROWS - 1))
+            if not tab.blend_rows:
+                return start + mi.UInt32(dr.round(r)) * tab.size, None
             r0 = dr.minimum(dr.floor(r), float(BLUR_ROWS - 2))
-            return start + mi.UInt32(r0) * size, r - r0
-        base_x, frac_x = rows(blur_x, kx_tab.size, 0)
-        base_y, frac_y = rows(blur_y, ky_tab.size, kernel.y_offset)
+            return start + mi.UInt32(r0) * tab.size, r - r0
+        base_x, frac_x = rows(blur_x, kx_tab, 0)
+        base_y, frac_y = rows(blur_y, ky_tab, kernel.y_offset)
+
+        def weight(p, tab, base, frac):
+            k0 = self._kernel_at(buf, p, tab.extent, tab.size, base)
+            if frac is None:
+                return k0
+            return blend(k0, self._kernel_at(buf, p, tab.extent, tab.size, base + tab.size), frac)
         rx = dr.minimum(kx_tab.support + math.sqrt(6.0) * blur_x, kx_tab.extent)
         ry = dr.minimum(ky_tab.support + math.sqrt(6.0) * blur_y, ky_tab.extent)
         # Half-extents of the support's bounding box (level texels).
@@ -652,12 +661,8 @@ class Lookups:
             inside = s <= s_end
             ds, dt = s - cs, t - ct
             px, py = dr.fma(msx, ds, mtx * dt), dr.fma(msy, ds, mty * dt)
-            kx = blend(self._kernel_at(buf, px, kx_tab.extent, kx_tab.size, base_x),
-                       self._kernel_at(buf, px, kx_tab.extent, kx_tab.size,
-                                       base_x + kx_tab.size), frac_x)
-            ky = blend(self._kernel_at(buf, py, ky_tab.extent, ky_tab.size, base_y),
-                       self._kernel_at(buf, py, ky_tab.extent, ky_tab.size,
-                                       base_y + ky_tab.size), frac_y)
+            kx = weight(px, kx_tab, base_x, frac_x)
+            ky = weight(py, ky_tab, base_y, frac_y)
             w = dr.select(inside, kx * ky, 0.0)
             line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
             idx = line + mi.UInt32(self.wrap(s, ns, inv_ns)) * stride_s
@@ -701,7 +706,7 @@ class Lookups:
         valid = e.valid & _not(huge) & (e.minor * 0.0 == 0.0)
         e = Ellipse(dr.select(valid, e.major, 1.0), dr.select(valid, e.minor, 1.0),
                     e.cos, e.sin, valid, huge)
-        e = clamp_eccentricity(e, max_ecc)
+        e = clamp_eccentricity(e, max_ecc * kernel.aspect)
         ua = mi.Vector2f(dr.select(valid, a, mi.Vector2f(1.0, 0.0)))
         ub = mi.Vector2f(dr.select(valid, b, mi.Vector2f(0.0, 1.0)))
         fwd, inv = clamped_maps(ua, ub, e)

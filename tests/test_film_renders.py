@@ -108,23 +108,38 @@ def test02_box_film_point_samples_would_fail(variant_llvm_ad_rgb, box_reference)
     assert np.max(np.abs(img - ref)) > 2e-2
 
 
-@pytest.mark.parametrize("rfilter", ["gaussian", "tent"])
-def test03_film_kernel_at_1spp_converges_to_the_film(variant_llvm_ad_rgb, rfilter):
-    """Gaussian (and tent) film: one sample per pixel through the film's
-    kernel gives the film's converged image (random texels: content up to
-    the texture's Nyquist rate); the Gaussian EWA kernel does not."""
-    data = _data(7)
+@pytest.fixture(scope="module")
+def film_references():
+    mi.set_variant("llvm_ad_rgb")
+    import mi_ellipse
+    mi_ellipse.register()
+    data, out = _data(7), {}
+    for rfilter in ("gaussian", "tent"):
+        rf = mi.load_dict({"type": rfilter})
+        weight = lambda d: np.array([rf.eval(float(v)) for v in d])
+        out[rfilter] = _film_reference(_scene(rfilter, data, 1), data, weight, rf.radius())
+    return data, out
+
+
+@pytest.mark.parametrize("rfilter,spp", [("gaussian", 1), ("tent", 1), ("gaussian", 2),
+                                         ("gaussian", 4), ("tent", 3)])
+def test03_film_kernel_converges_to_the_film(variant_llvm_ad_rgb, film_references,
+                                             rfilter, spp):
+    """Gaussian (and tent) film: one sample per pixel (or per stratum)
+    through the film's kernel gives the film's converged image (random
+    texels: content up to the texture's Nyquist rate); the Gaussian EWA
+    kernel does not."""
+    data, refs = film_references
+    ref = refs[rfilter]
     rf = mi.load_dict({"type": rfilter})
-    weight = lambda d: np.array([rf.eval(float(v)) for v in d])
-    ref = _film_reference(_scene(rfilter, data, 1), data, weight, rf.radius())
-    img = np.array(mi.render(_scene(rfilter, data, 1), spp=1), np.float64)[..., :1]
+    img = np.array(mi.render(_scene(rfilter, data, spp), spp=spp), np.float64)[..., :1]
     # Interior pixels: the film splats no samples from outside the image
     # (sample_border is off), so the edge pixels' filters are cut there.
     b = int(np.ceil(rf.radius()))
     inner = (slice(b, -b), slice(b, -b))
     err = np.max(np.abs(img - ref)[inner])
     assert err <= 2e-3, err
-    gauss = np.array(mi.render(_scene(rfilter, data, 1, kernel="gaussian"), spp=1),
+    gauss = np.array(mi.render(_scene(rfilter, data, spp, kernel="gaussian"), spp=spp),
                      np.float64)[..., :1]
     assert np.max(np.abs(gauss - ref)[inner]) > 5 * err
 
