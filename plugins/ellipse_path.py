@@ -4,6 +4,7 @@ in scenes whose textures ask for it.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 
 import drjit as dr
@@ -153,6 +154,15 @@ def _scatter_delta(d, dd, n, dn, wo, eta_rel, reflected, refracted):
     dmu = eta_rel * dc * (1.0 - eta_rel * c * dr.rcp(k))
     d_refr = eta_rel * dd + dmu * n + mu * dn
     return mi.Vector3f(dr.select(reflected, d_refl, dr.select(refracted, d_refr, dd)))
+
+
+def _area_jacobian(o, p, n, active):
+    """Solid angle to area change of variables at ``p`` (normal ``n``) seen
+    from ``o``; its relative gradient carries the motion of path vertices."""
+    d = o - p
+    dist2 = dr.squared_norm(d)
+    cos = dr.abs_dot(d, n) * dr.rsqrt(dist2)
+    return dr.select(active, cos * dr.rcp(dist2), 1.0)
 
 
 def _not(mask):
@@ -484,17 +494,41 @@ def _define_class():
             # Default: the centres of nx x ny strata, each footprint its
             # stratum (see the docstring's measurements).
             jitter, grid = self._sample_layout(spp)
-            kernel = self.film_kernel(film, spp)
+            with self._film_kernel_reported(scene, self.film_kernel(film, spp)):
+                return self._render_layout(scene, sensor, sampler, film, spp, film_size, seed,
+                                           jitter, grid, develop, evaluate)
+
+        @contextlib.contextmanager
+        def _film_kernel_reported(self, scene, kernel):
+            """Report ``kernel`` to the scene's ``kernel=film`` textures for
+            the duration of a render (primal and differential passes)."""
             textures = [t for t, _ in self.footprint_textures(scene)
                         if hasattr(t, "set_film_kernel")]
             for t in textures:
                 t.set_film_kernel(kernel)
             try:
-                return self._render_layout(scene, sensor, sampler, film, spp, film_size, seed,
-                                           jitter, grid, develop, evaluate)
+                yield
             finally:
                 for t in textures:
                     t.set_film_kernel(None)
+
+        def _wavefront(self, sampler, film, film_size, spp, seed):
+            """Seed ``sampler`` for one wavefront of ``spp`` samples per pixel
+            (JIT variants); returns each sample's pixel and index in it."""
+            count = dr.prod(film_size) * spp
+            if count > 2**32:
+                raise RuntimeError(f"render(): {count} samples exceed 2^32; render "
+                                   "with fewer samples per pixel or in passes.")
+            border = film.rfilter().border_size() if film.sample_border() else 0
+            sampler.seed(seed, count)
+            sample_idx = dr.arange(mi.UInt32, count)
+            idx = sample_idx // dr.opaque(mi.UInt32, spp)
+            sample_idx = sample_idx - idx * dr.opaque(mi.UInt32, spp)
+            pixel = mi.Vector2i()
+            pixel.y = mi.Int32(idx // film_size[0])
+            pixel.x = mi.Int32(idx) - pixel.y * film_size[0]
+            pixel += mi.Vector2i(film.crop_offset()) - border
+            return mi.Vector2f(pixel), sample_idx
 
         def _render_layout(self, scene, sensor, sampler, film, spp, film_size, seed, jitter,
                            grid, develop, evaluate):
@@ -503,22 +537,10 @@ def _define_class():
             self._set_camera(sensor)
             block = film.create_block()
             if dr.is_jit_v(mi.Float):
-                count = dr.prod(film_size) * spp
-                if count > 2**32:
-                    raise RuntimeError(f"render(): {count} samples exceed 2^32; render "
-                                       "with fewer samples per pixel or in passes.")
-                sampler.seed(seed, count)
-                sample_idx = dr.arange(mi.UInt32, count)
-                idx = sample_idx // dr.opaque(mi.UInt32, spp)
-                sample_idx = sample_idx - idx * dr.opaque(mi.UInt32, spp)
-                pixel = mi.Vector2i()
-                pixel.y = mi.Int32(idx // film_size[0])
-                pixel.x = mi.Int32(idx) - pixel.y * film_size[0]
-                pixel += mi.Vector2i(film.crop_offset()) - border
+                pixel, sample_idx = self._wavefront(sampler, film, film_size, spp, seed)
                 block.set_coalesce(block.coalesce() and spp >= 4)
-                self._render_wavefront(scene, sensor, sampler, block, film,
-                                       mi.Vector2f(pixel), jitter, rfilter, sample_idx, spp,
-                                       grid)
+                self._render_wavefront(scene, sensor, sampler, block, film, pixel, jitter,
+                                       rfilter, sample_idx, spp, grid)
             else:
                 # Scalar variants: one sample at a time (small tests only).
                 ox, oy = film.crop_offset()
@@ -541,20 +563,24 @@ def _define_class():
         def _render_wavefront(self, scene, sensor, sampler, block, film, pixel, jitter,
                               rfilter, sample=None, spp=1, grid=None):
             ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter, sample, spp, grid)
-            L, valid, aovs = self._sample(scene, sampler, ray, mi.Bool(True),
-                                          differentials=True, diff_scale=1.0,
-                                          strata=grid if jitter == "strata" else None)
+            L, valid, aovs, _ = self._sample(scene, sampler, ray, mi.Bool(True),
+                                             differentials=True, diff_scale=1.0,
+                                             strata=grid if jitter == "strata" else None)
             # With a box filter, splat at the pixel (as Mitsuba's AD loop does).
             splat = pixel if rfilter.is_box_filter() else pos
             alpha = dr.select(valid, mi.Float(1.0), mi.Float(0.0))
-            value = L * weight
+            self._splat(block, film, splat, L * weight, alpha, aovs, ray.wavelengths)
+
+        @staticmethod
+        def _splat(block, film, pos, value, alpha, aovs, wavelengths):
+            """Put one wavefront of samples (sample weight 1) into ``block``."""
             if mi.has_flag(film.flags(), mi.FilmFlags.Special):
-                values = film.prepare_sample(value, ray.wavelengths, block.channel_count(),
+                values = film.prepare_sample(value, wavelengths, block.channel_count(),
                                              weight=1.0, alpha=alpha)
-                block.put(splat, values)
+                block.put(pos, values)
                 return
             if mi.is_spectral:
-                rgb = mi.spectrum_to_srgb(value, ray.wavelengths)
+                rgb = mi.spectrum_to_srgb(value, wavelengths)
             elif mi.is_monochromatic:
                 rgb = mi.Color3f(value.x)
             else:
@@ -562,7 +588,113 @@ def _define_class():
             head = [rgb.x, rgb.y, rgb.z]
             if mi.has_flag(film.flags(), mi.FilmFlags.Alpha):
                 head.append(alpha)
-            block.put(splat, head + [mi.Float(1.0)] + list(aovs))
+            block.put(pos, head + [mi.Float(1.0)] + list(aovs))
+
+        # ------------------------------------------- differentiable rendering
+        def render_forward(self, scene, params=None, sensor=0, seed=0, spp=0):
+            """Forward-mode derivative of the image (``mi.render`` calls it
+            for ``dr.forward_to``): the gradient image, AOVs zero."""
+            return self._render_ad(scene, sensor, seed, spp, dr.ADMode.Forward)
+
+        def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+            """Reverse-mode derivative (``mi.render`` calls it for
+            ``dr.backward``): accumulates ``grad_in`` into the gradients of
+            the differentiated scene parameters."""
+            self._render_ad(scene, sensor, seed, spp, dr.ADMode.Backward, grad_in)
+
+        def _render_ad(self, scene, sensor, seed, spp, mode, grad_in=None, primal_image=False):
+            """The differential phases of ``mi.render``: the samples of
+            ``render()`` (same camera rays, sampler dimensions and film
+            kernel for the same seed), a primal pass for the radiance each
+            path replays (skipped at max_depth 1, which needs none), then the
+            replay in ``mode``. ``primal_image``: return the image of that
+            primal pass instead (for tests: it must be ``render()``'s)."""
+            if not dr.is_diff_v(mi.Float):
+                raise RuntimeError(
+                    f"ellipse_path: variant '{mi.variant()}' has no automatic "
+                    "differentiation; render gradients in an AD variant (llvm_ad_rgb, "
+                    "cuda_ad_rgb, ...)")
+            if isinstance(sensor, int):
+                sensor = scene.sensors()[sensor]
+            diff = self.traces_differentials(scene)
+            with dr.suspend_grad():
+                film, sampler, spp, film_size = self._prepare(sensor, seed, spp)
+                rfilter = film.rfilter()
+                jitter, grid = self._sample_layout(spp) if diff else (True, None)
+                kernel = self.film_kernel(film, spp) if diff else None
+                with self._film_kernel_reported(scene, kernel):
+                    self._set_camera(sensor)
+                    pixel, sample_idx = self._wavefront(sampler, film, film_size, spp, seed)
+                    if diff:
+                        ray, weight, pos = self._camera_ray(sensor, sampler, pixel, jitter,
+                                                            sample_idx, spp, grid)
+                    else:
+                        ray, weight, pos = self._camera_ray_plain(sensor, sampler, pixel)
+                    splat = pixel if rfilter.is_box_filter() else pos
+                    kw = dict(differentials=diff, diff_scale=1.0,
+                              strata=grid if jitter == "strata" else None)
+                    state = None
+                    if self.max_depth > 1 or primal_image:
+                        L, valid, aovs, state = self._sample(scene, sampler.clone(), ray,
+                                                             mi.Bool(True), **kw)
+                        if primal_image:
+                            block = film.create_block()
+                            block.set_coalesce(block.coalesce() and spp >= 4)
+                            self._splat(block, film, splat, L * weight,
+                                        dr.select(valid, 1.0, 0.0), aovs, ray.wavelengths)
+                            film.put_block(block)
+                            return film.develop()
+                    δL = None
+                    if mode == dr.ADMode.Backward:
+                        δL = self._adjoint_radiance(film, spp, splat, weight, ray.wavelengths,
+                                                    grad_in)
+                    δ, valid, _, _ = self._sample(scene, sampler, ray, mi.Bool(True), mode=mode,
+                                                  δL=δL, state_in=state, **kw)
+                    if mode == dr.ADMode.Backward:
+                        dr.eval()   # the kernels with the gradients' side effects
+                        return None
+                    block = film.create_block()
+                    block.set_coalesce(block.coalesce() and spp >= 4)
+                    self._splat(block, film, splat, δ * weight, dr.select(valid, 1.0, 0.0),
+                                [mi.Float(0.0)] * len(self.aov_names()), ray.wavelengths)
+                    film.put_block(block)
+                    return film.develop()
+
+        def _adjoint_radiance(self, film, spp, splat, weight, wavelengths, grad_in):
+            """Adjoint radiance per sample: ``grad_in`` back through the
+            film's splatting and weight division."""
+            with dr.resume_grad():
+                L = dr.full(mi.Spectrum, 1.0, dr.width(splat))
+                dr.enable_grad(L)
+                block = film.create_block()
+                block.set_coalesce(block.coalesce() and spp >= 4)
+                self._splat(block, film, splat, L * weight, mi.Float(1.0),
+                            [mi.Float(0.0)] * len(self.aov_names()), wavelengths)
+                film.put_block(block)
+                image = film.develop()
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+                δL = dr.grad(L)
+            film.clear()
+            return δL
+
+        def _camera_ray_plain(self, sensor, sampler, pixel):
+            """The camera ray of Mitsuba's C++ render loop (what ``render()``
+            uses without differentials): jittered in the pixel, the same
+            sampler dimensions in the same order."""
+            film = sensor.film()
+            pos = pixel + sampler.next_2d()
+            aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+            time = mi.Float(sensor.shutter_open())
+            if sensor.shutter_open_time() > 0:
+                time += sampler.next_1d() * sensor.shutter_open_time()
+            wavelength_sample = sampler.next_1d() if mi.is_spectral else mi.Float(0.0)
+            scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
+            offset = -mi.ScalarVector2f(film.crop_offset()) * scale
+            ray, weight = sensor.sample_ray_differential(
+                time, wavelength_sample, dr.fma(pos, scale, offset), aperture)
+            return ray, weight, pos
 
         def _set_camera(self, sensor):
             """Remember the optical axis: the image plane of a projective
@@ -608,7 +740,7 @@ def _define_class():
                 self._set_camera(scene.sensors()[0])
             scale = math.sqrt(sampler.sample_count())
             return self._sample(scene, sampler, ray, mi.Bool(active),
-                                differentials=diff, diff_scale=scale)
+                                differentials=diff, diff_scale=scale)[:3]
 
         def _footprint_at(self, si, ray, fp, s, fp_scale, cam):
             """Set ``si.duv_dx``/``si.duv_dy`` from the ray footprint ``fp``
@@ -657,14 +789,20 @@ def _define_class():
             return aov, aov_done
 
         def _sample(self, scene, sampler, ray, active, differentials, diff_scale,
-                    strata=None):
+                    strata=None, mode=None, δL=None, state_in=None):
             """Radiance along ``ray``; ``differentials``: trace them (a
             Python-level switch), ``diff_scale``: factor that makes the ray's
             differentials per pixel, ``strata``: (nx, ny) when the ray goes
             through the centre of one of nx x ny strata (footprints are then
-            the stratum's), else None."""
+            the stratum's), else None. ``mode``, ``δL``, ``state_in``: as in
+            Mitsuba's ``ADIntegrator.sample`` (None: primal).
+
+            Returns (radiance or its derivative, valid, AOVs, state), the
+            state being what the differential phases replay from."""
             if self.max_depth == 0:
-                return mi.Spectrum(0.0), mi.Bool(False), [mi.Float(0.0)] * len(self.aov_names())
+                zero = mi.Spectrum(0.0)
+                return zero, mi.Bool(False), [mi.Float(0.0)] * len(self.aov_names()), \
+                    (zero, mi.Bool(False))
             # Footprint scale per screen axis: the stratum's size (strata =
             # (nx, ny)), else spp^-spp_exponent.
             if differentials and strata is not None and self.spp_exponent_default:
@@ -673,17 +811,42 @@ def _define_class():
                 scale = float(sampler.sample_count()) ** -self.spp_exponent if differentials else 1.0
                 fp_scale = (scale, scale)
             return self._sample_loop(scene, sampler, ray, active, differentials, diff_scale,
-                                     fp_scale)
+                                     fp_scale, mode, δL, state_in)
+
+        def _propagate(self, mode, δL, Lo):
+            """Path replay: push the adjoint radiance ``δL`` into the scene
+            parameters behind ``Lo`` (reverse mode), or return the tangent of
+            ``Lo`` (forward mode). An ``Lo`` outside the AD graph while
+            parameters are differentiated is an error, as in Mitsuba's
+            ``prb``: it would be a silent zero gradient."""
+            if dr.flag(dr.JitFlag.VCallRecord) and not dr.grad_enabled(Lo):
+                raise RuntimeError(
+                    "ellipse_path: the path contribution does not depend on any parameter "
+                    "being differentiated: enable gradients (dr.enable_grad) on a parameter "
+                    "this integrator differentiates (texels of ellipse_bitmap / bitmap, "
+                    "BSDF and emitter values; not the values of delta BSDFs, which are "
+                    "sampled detached as in Mitsuba's prb), then params.update()")
+            if mode == dr.ADMode.Backward:
+                dr.backward_from(δL * Lo)
+                return None
+            return dr.forward_to(Lo)
 
         @dr.syntax
         def _sample_loop(self, scene, sampler, ray_, active, differentials, diff_scale,
-                         fp_scale):
+                         fp_scale, mode=None, δL=None, state_in=None):
             aov_count = len(self.aov_names())
+            # Primal: the image of `render()`. Forward/Backward: path replay
+            # (Vicini et al. 2021, as Mitsuba's `prb`): the same samples
+            # again, each vertex's contribution re-evaluated with gradients
+            # and propagated at once, `result` holding the radiance still to
+            # come (the primal minus what is already replayed).
+            primal = mode is None or mode == dr.ADMode.Primal
+            adjoint = not primal
 
             # --------------------- Configure loop state ----------------------
-            ray = mi.Ray3f(ray_)                                  # Current ray
+            ray = mi.Ray3f(dr.detach(ray_))                       # Current ray
             throughput = mi.Spectrum(1.0)                         # Path throughput weight
-            result = mi.Spectrum(0.0)                             # Radiance accumulator
+            result = mi.Spectrum(0.0 if state_in is None else state_in[0])  # Radiance
             eta = mi.Float(1.0)                                   # IOR scaling of throughput
             depth = mi.UInt32(0)                                  # Depth of current vertex
             active = mi.Bool(active)                              # Active SIMD lanes
@@ -693,6 +856,16 @@ def _define_class():
             prev_bsdf_pdf = mi.Float(1.0)                         # BSDF pdf at prev. vertex
             prev_bsdf_delta = mi.Bool(True)                       # ... was it a Dirac delta?
             bsdf_ctx = mi.BSDFContext()
+            # Differential phases only (None in the primal: no loop state).
+            δ_out = ray_prev = pi_prev = None
+            if dr.hint(adjoint, mode="scalar"):
+                δL = mi.Spectrum(δL if δL is not None else 0.0)   # Adjoint radiance
+                if state_in is not None:
+                    # Lanes whose primal was masked out (alpha 0) have no gradient.
+                    δL = dr.select(state_in[1], δL, 0.0)
+                δ_out = mi.Spectrum(0.0)                          # Forward-mode tangent
+                ray_prev = mi.Ray3f(ray)                          # Previous ray
+                pi_prev = dr.zeros(mi.PreliminaryIntersection3f)  # ... and its hit
 
             # Differentials are a Python-level switch: without them the traced
             # loop is exactly `path`'s.
@@ -701,6 +874,7 @@ def _define_class():
             rough_camera = diff and self.rough != "none"
             aovs_on = diff and aov_count > 0
             ray_flags = mi.RayFlags.All | mi.RayFlags.dNSdUV if diff else mi.RayFlags.All
+            # (The footprint is traced outside any resume_grad: detached.)
             fp = self._camera_differentials(ray_, diff_scale) if diff else None
             if dr.hint(rough_camera, mode="scalar"):
                 cam = (mi.Point3f(ray_.o), dr.norm(fp.dD_x) * dr.rcp(fp.scale), dr.norm(fp.dO_x))
@@ -724,7 +898,8 @@ def _define_class():
                 # iteration. (As loop state the path state would be
                 # loop-invariant, and Dr.Jit traces such a body twice, the
                 # texture lookups with it: ~1 ms per render with EWA.)
-                si = pi.compute_surface_interaction(ray, ray_flags, active)
+                with dr.resume_grad(when=adjoint):
+                    si = pi.compute_surface_interaction(ray, ray_flags, active)
                 if dr.hint(diff, mode="scalar"):
                     fp_ok = self._footprint_at(si, ray, fp, self.offset, fp_scale,
                                                cam if rough_camera else None)[-1]
@@ -734,19 +909,37 @@ def _define_class():
                 # Directly visible emission (the MIS weight of a first vertex is 1).
                 if dr.hint(jit or si.emitter(scene) is not None, mode="scalar"):
                     ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
-                    result = dr.fma(throughput, ds.emitter.eval(si, active), result)
+                    if dr.hint(primal, mode="scalar"):
+                        result = dr.fma(throughput, ds.emitter.eval(si, active), result)
                 if dr.hint(jit, mode="scalar"):
                     valid_ray |= (active & si.is_valid() & _not(mi.has_flag(
                         si.bsdf(ray).flags(), mi.BSDFFlags.Null)))
                 else:
                     valid_ray |= active & si.is_valid()
+                if dr.hint(adjoint, mode="scalar"):
+                    # (No primal pass: the mask is known here.)
+                    with dr.resume_grad():
+                        Lo = throughput * ds.emitter.eval(si, active)
+                        δ = self._propagate(mode, dr.select(valid_ray, δL, 0.0), Lo)
+                        if dr.hint(mode == dr.ADMode.Forward, mode="scalar"):
+                            δ_out = dr.select(valid_ray, δ, 0.0)
             else:
                 # (aov_pairs holds textures: as loop state Dr.Jit would traverse
                 # their texel buffers, find them unchanged, and trace the whole
                 # body a second time to drop them.)
                 while dr.hint(active, max_iterations=self.max_depth, label="ellipse_path",
                               exclude=[aov_pairs]):
-                    si = pi.compute_surface_interaction(ray, ray_flags)
+                    with dr.resume_grad(when=adjoint):
+                        # Attached in the differential phases: uv (textures)
+                        # and positions follow differentiable shape parameters.
+                        si = pi.compute_surface_interaction(ray, ray_flags)
+                        if dr.hint(adjoint, mode="scalar"):
+                            # wi follows the motion of the previous vertex.
+                            prev_diff = pi_prev.compute_surface_interaction(
+                                ray_prev, mi.RayFlags.Minimal, depth >= 1)
+                            si_d = dr.detach(si)
+                            wi = si_d.to_local(dr.normalize(prev_diff.p - si_d.p))
+                            si.wi = dr.replace_grad(si.wi, dr.select(depth >= 1, wi, si_d.wi))
 
                     # ------------------- Pixel footprint at the hit -------------------
                     if dr.hint(diff, mode="scalar"):
@@ -760,14 +953,21 @@ def _define_class():
 
                     # ---------------------- Direct emission ----------------------
                     # (In scalar variants only if an emitter was hit: no null calls.)
+                    if dr.hint(adjoint, mode="scalar"):
+                        Le = mi.Spectrum(0.0)                     # Replayed emission
+                        Lr_dir = mi.Spectrum(0.0)                 # ... emitter sample
                     if dr.hint(jit or si.emitter(scene) is not None, mode="scalar"):
                         ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
                         # (select: scalar variants ignore the mask)
                         em_pdf = dr.select(prev_bsdf_delta, 0.0, scene.pdf_emitter_direction(
                             prev_si, ds, _not(prev_bsdf_delta)))
                         mis_bsdf = _mis_weight(prev_bsdf_pdf, em_pdf)
-                        em_val = ds.emitter.eval(si, prev_bsdf_pdf > 0.0)
-                        result = dr.fma(throughput, em_val * mis_bsdf, result)
+                        if dr.hint(primal, mode="scalar"):
+                            em_val = ds.emitter.eval(si, prev_bsdf_pdf > 0.0)
+                            result = dr.fma(throughput, em_val * mis_bsdf, result)
+                        else:
+                            with dr.resume_grad():
+                                Le = throughput * ds.emitter.eval(si, prev_bsdf_pdf > 0.0) * mis_bsdf
 
                     # Continue tracing the path at this point?
                     active_next = (depth + 1 < self.max_depth) & si.is_valid()
@@ -782,22 +982,41 @@ def _define_class():
                         ds, em_weight = scene.sample_emitter_direction(
                             si, sampler.next_2d(), True, active_em)
                         active_em &= ds.pdf != 0.0
-                        wo = si.to_local(ds.d)
+                        if dr.hint(adjoint, mode="scalar"):
+                            # The detached sample, its value re-evaluated with
+                            # gradients (textured and moving emitters).
+                            ds, em_weight = self._attach_emitter_sample(scene, si, ds, em_weight,
+                                                                        active_em)
+                        with dr.resume_grad(when=adjoint):
+                            wo = si.to_local(ds.d)
 
                         # ------ Evaluate BSDF * cos(theta) and sample direction -------
                         sample_1 = sampler.next_1d()
                         sample_2 = sampler.next_2d()
-                        bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
-                            bsdf_ctx, si, wo, sample_1, sample_2, active)
+                        with dr.resume_grad(when=adjoint):
+                            # (Attached: bsdf_val; the sample is detached below.)
+                            bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
+                                bsdf_ctx, si, wo, sample_1, sample_2, active)
+                        if dr.hint(adjoint, mode="scalar"):
+                            bsdf_pdf, bsdf_sample, bsdf_weight = dr.detach(
+                                (bsdf_pdf, bsdf_sample, bsdf_weight))
 
                         # --------------- Emitter sampling contribution ----------------
                         mis_em = dr.select(ds.delta, 1.0, _mis_weight(ds.pdf, bsdf_pdf))
-                        result = dr.select(active_em,
-                                           dr.fma(throughput, bsdf_val * em_weight * mis_em, result),
-                                           result)
+                        if dr.hint(primal, mode="scalar"):
+                            result = dr.select(active_em,
+                                               dr.fma(throughput, bsdf_val * em_weight * mis_em, result),
+                                               result)
+                        else:
+                            with dr.resume_grad():
+                                Lr_dir = dr.select(active_em,
+                                                   throughput * bsdf_val * em_weight * mis_em, 0.0)
+                            result = result - dr.detach(Le) - dr.detach(Lr_dir)
 
                         # ---------------------- BSDF sampling ----------------------
                         wo_world = si.to_world(bsdf_sample.wo)
+                        if dr.hint(adjoint, mode="scalar"):
+                            ray_prev, pi_prev = mi.Ray3f(ray), pi   # for the next vertex
                         ray = si.spawn_ray(wo_world)
 
                         # ----------- Differentials through specular vertices -----------
@@ -833,7 +1052,7 @@ def _define_class():
                                       & _not(mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)))
 
                         # Information about the current vertex needed by the next iteration
-                        prev_si = mi.Interaction3f(si)
+                        prev_si = mi.Interaction3f(dr.detach(si))
                         prev_bsdf_pdf = bsdf_sample.pdf
                         prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
 
@@ -849,11 +1068,65 @@ def _define_class():
 
                         pi = scene.ray_intersect_preliminary(ray, coherent=False, active=active)
 
+                        # ------------------ Differential phases only ------------------
+                        if dr.hint(adjoint, mode="scalar"):
+                            Lr_ind = self._reflected_replay(bsdf, bsdf_ctx, si, ray, pi, result,
+                                                            active)
+                            with dr.resume_grad():
+                                δ = self._propagate(mode, δL, Le + Lr_dir + Lr_ind)
+                                if dr.hint(mode == dr.ADMode.Forward, mode="scalar"):
+                                    δ_out += δ
+
                     else:
+                        if dr.hint(adjoint, mode="scalar"):
+                            with dr.resume_grad():
+                                δ = self._propagate(mode, δL, Le)
+                                if dr.hint(mode == dr.ADMode.Forward, mode="scalar"):
+                                    δ_out += δ
                         valid_ray |= active & si.is_valid()
                         active = False
 
-            return dr.select(valid_ray, result, 0.0), valid_ray, aov
+            if dr.hint(adjoint, mode="scalar"):
+                return δ_out, valid_ray, [mi.Float(0.0)] * aov_count, (result, valid_ray)
+            return dr.select(valid_ray, result, 0.0), valid_ray, aov, (result, valid_ray)
+
+        def _attach_emitter_sample(self, scene, si, ds, em_weight, active_em):
+            """The emitter sample of next-event estimation, drawn detached,
+            with its weight re-evaluated with gradients (emitter values and
+            textures, moving emitters and shading points), as ``prb``."""
+            with dr.resume_grad():
+                surface = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Surface)
+                infinite = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
+                varying = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.SpatiallyVarying)
+                textured = active_em & surface & varying
+                # Re-intersect a textured area light: its uv follow its motion.
+                ray_em = si.spawn_ray_to(ds.p)
+                ray_em.o = dr.fma(ray_em.d, ray_em.maxt, ray_em.o)
+                ray_em.maxt = dr.largest(ray_em.maxt)
+                si_em = scene.ray_intersect(ray_em, textured)
+                ds_diff = dr.select(textured, mi.DirectionSample3f(scene, si_em, si),
+                                    dr.zeros(mi.DirectionSample3f))
+                ds_diff.d = dr.select(textured, ds_diff.d, dr.normalize(ds.p - si.p))
+                ds_diff.d = dr.select(infinite, ds.d, ds_diff.d)
+                ds = dr.replace_grad(ds, ds_diff)
+                J = _area_jacobian(si.p, dr.detach(ds.p), dr.detach(ds.n), active_em & surface)
+                value = scene.eval_emitter_direction(si, ds, active_em)
+                inv_pdf = dr.select(ds.pdf != 0.0, dr.rcp(ds.pdf), 0.0)
+                em_weight = dr.replace_grad(em_weight, value * dr.detach(inv_pdf))
+                return ds, em_weight * dr.relative_grad(J)
+
+        def _reflected_replay(self, bsdf, bsdf_ctx, si, ray_next, pi_next, L, active_next):
+            """Light reflected at ``si`` from the next vertex on, ``L`` (the
+            primal radiance still to come), with the gradient of the BSDF
+            value and of the geometry term at the sampled direction."""
+            si_next = pi_next.compute_surface_interaction(ray_next, mi.RayFlags.Minimal,
+                                                          active_next)
+            with dr.resume_grad():
+                J = _area_jacobian(si.p, si_next.p, si_next.n, active_next & si_next.is_valid())
+                wo_world = dr.replace_grad(ray_next.d, dr.select(
+                    si_next.is_valid(), dr.normalize(si_next.p - si.p), ray_next.d))
+                bsdf_val = bsdf.eval(bsdf_ctx, si, si.to_local(wo_world), active_next)
+                return L * dr.relative_grad(bsdf_val) * dr.relative_grad(J)
 
         def to_string(self):
             depth = -1 if self.max_depth == 0xFFFFFFFF else self.max_depth
