@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import math
 import os
 import platform
 import statistics
@@ -45,7 +46,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .metrics import equal_error, flip, pareto_front, rmse
-from .reference import BOX, ReferenceSpec, gaussian_name, get_reference
+from .reference import BOX, ReferenceSpec, film_name, gaussian_name, get_reference
 from .oiio_peer import METHOD as PEER_METHOD
 from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneError, SceneFile,
                      builtin_twin, load_scene, plugins_available, release_scenes, render_timed)
@@ -104,6 +105,10 @@ class Plan:
     sweeps: Tuple[Tuple[str, str, Tuple[float, ...], Tuple[int, ...]], ...]
     reference: ReferenceSpec
     scenes: Tuple[str, ...] = ("plane.xml",)
+    # Films (the scenes' ``rfilter``), each measured against its own reference.
+    films: Tuple[str, ...] = ("box", "gaussian")
+    # ``ewa``'s spp sweep (the other filter types use ours_spp).
+    ewa_spp: Tuple[int, ...] = (1, 4, 16)
 
     def limit(self, max_spp: Optional[int] = None, ref_spp: Optional[int] = None) -> "Plan":
         """A smaller plan (tests, trials): spp counts capped, a cheaper reference."""
@@ -111,6 +116,7 @@ class Plan:
         if max_spp is not None:
             cap = lambda xs: tuple(s for s in xs if s <= max_spp) or (min(xs),)
             plan = replace(plan, builtin_spp=cap(plan.builtin_spp), ours_spp=cap(plan.ours_spp),
+                           ewa_spp=cap(plan.ewa_spp),
                            sweeps=tuple((f, k, v, cap(s)) for f, k, v, s in plan.sweeps))
         if ref_spp is not None:
             plan = replace(plan, reference=plan.reference.with_spp(ref_spp))
@@ -123,6 +129,7 @@ QUICK = Plan(
     sweeps=(("ewa", "radius", (0.5, 0.7, 1.0), (1,)),
             ("ewa", "max_eccentricity", (16.0,), (1,))),
     reference=ReferenceSpec(spp=4096, supersample=8),
+    ewa_spp=(1, 2, 4, 8),
 )
 FULL = Plan(
     builtin_spp=(1, 2, 4, 8, 16, 32, 64, 128, 256),
@@ -133,7 +140,11 @@ FULL = Plan(
             ("anisotropic", "max_eccentricity", (4.0, 16.0), (1,))),
     reference=ReferenceSpec(spp=16384, supersample=8),
     scenes=("plane.xml", "zoneplate.xml", "tunnel.xml", "mirror.xml"),
+    ewa_spp=(1, 2, 3, 4, 8, 16, 32, 64),
 )
+
+#: ``ewa`` with mental ray's Gaussian instead of the film's kernel.
+GAUSSIAN_KERNEL = (("kernel", "gaussian"),)
 
 
 def _method_overrides(scene: SceneFile, params: Mapping[str, str], method: Method
@@ -159,7 +170,10 @@ def _settings_of(scene: SceneFile, params: Mapping[str, str], method: Method) ->
     if method.builtin or method.peer:
         return {}
     values = {**scene.defaults, **params, **_method_overrides(scene, params, method)}
-    return {k: float(values[k]) for k in SETTING_KEYS if k in values}
+    out = {k: float(values[k]) for k in SETTING_KEYS if k in values}
+    if method.filter_type == "ewa" and values.get("kernel", "film") != "film":
+        out["kernel"] = values["kernel"]  # (a string: the one non-default kernel)
+    return out
 
 
 def _gaussian_of(scene: SceneFile, params: Mapping[str, str], settings: Mapping[str, float]
@@ -191,24 +205,63 @@ def scene_for(scene: SceneFile, method: Method, params: Mapping[str, str]
     return target, p
 
 
-def measure(mi_scene, spp: int, refs: Mapping[str, np.ndarray], repeats: int = REPEATS
-            ) -> Tuple[Dict[str, Tuple[float, float]], float, Tuple[float, float], np.ndarray]:
+def measure(mi_scene, spp: int, refs: Mapping[str, np.ndarray], repeats: int = REPEATS,
+            mask: Optional[np.ndarray] = None
+            ) -> Tuple[Dict[str, Tuple[float, float, Optional[float]]], float,
+                       Tuple[float, float], np.ndarray]:
     """Time ``repeats`` renders (after a warm-up) and score them against ``refs``.
 
-    Returns ({reference: (rmse, flip)} averaged over the renders, median
-    seconds, (min, max) seconds, the first image).
+    Returns ({reference: (rmse, flip, rmse on the ``mask`` pixels or None)}
+    averaged over the renders, median seconds, (min, max) seconds, the first
+    image).
     """
     images, times = render_timed(mi_scene, spp, seeds=list(range(1, repeats + 1)))
     scores = {}
     for name, ref in refs.items():
         per = []
         for k, img in enumerate(images):
-            if k and np.array_equal(img, images[0]):  # deterministic (pixel centres)
+            if k and np.array_equal(img, images[0]):  # deterministic (pixel centres, strata)
                 per.append(per[0])
             else:
-                per.append((rmse(img, ref), flip(img, ref)))
-        scores[name] = (float(np.mean([p[0] for p in per])), float(np.mean([p[1] for p in per])))
+                masked = (rmse(img[mask], ref[mask]) if mask is not None and mask.any()
+                          else None)
+                per.append((rmse(img, ref), flip(img, ref), masked))
+        scores[name] = (float(np.mean([p[0] for p in per])), float(np.mean([p[1] for p in per])),
+                        None if per[0][2] is None else float(np.mean([p[2] for p in per])))
     return scores, statistics.median(times), (min(times), max(times)), images[0]
+
+
+def texture_only_mask(scene: SceneFile, params: Mapping[str, str], margin: float,
+                      step: float = 0.5) -> np.ndarray:
+    """Pixels whose every camera ray within ``margin`` pixels of the pixel
+    centre (a grid ``step`` apart, inside the disc) first hits a shape with a
+    footprint texture: there one ray cannot resolve a silhouette, and the
+    error is the texture filter's. (H, W) bool."""
+    import drjit as dr
+    import mitsuba as mi
+    from .plugins.ellipse_path import footprint_textures
+    sc = load_scene(scene, params)
+    shapes = [sh for _, shs in footprint_textures(sc) for sh in shs]
+    sensor = sc.sensors()[0]
+    w, h = (int(v) for v in sensor.film().crop_size())
+    ok = np.ones((h, w), bool)
+    n = int(math.floor(margin / step))
+    ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    for dy in range(-n, n + 1):
+        for dx in range(-n, n + 1):
+            ox, oy = dx * step, dy * step
+            if ox * ox + oy * oy > margin * margin + 1e-9:
+                continue
+            pos = mi.Point2f(((xs + ox) / w).ravel(), ((ys + oy) / h).ravel())
+            ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5))
+            pi = sc.ray_intersect_preliminary(ray)
+            hit = mi.Bool(False)
+            for sh in shapes:
+                hit |= pi.is_valid() & (pi.shape == mi.ShapePtr(sh))
+            ok &= np.array(hit, bool).reshape(h, w)
+    del sc
+    release_scenes()
+    return ok
 
 
 #: How the peer's ``seconds`` are to be read (a field of its records).
@@ -253,8 +306,11 @@ def methods_of(plan: Plan, scene: SceneFile, only: Optional[Sequence[Method]] = 
         runs.append((Method(f"bitmap:{ft}"), plan.builtin_spp))
     if ours and scene.uses_ellipse:
         for ft in ELLIPSE_FILTERS:
-            runs.append((Method(f"{ELLIPSE_TEXTURE}:{ft}"), plan.ours_spp))
+            runs.append((Method(f"{ELLIPSE_TEXTURE}:{ft}"),
+                         plan.ewa_spp if ft == "ewa" else plan.ours_spp))
         declared = scene.defaults
+        if "kernel" in declared:
+            runs.append((Method(f"{ELLIPSE_TEXTURE}:ewa", GAUSSIAN_KERNEL), (1,)))
         for ft, key, values, spp in plan.sweeps:
             if key not in declared:
                 continue
@@ -285,7 +341,7 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
     """Run ``plan`` on ``scenes``; write bench.json, bench.md, accuracy_vs_time.png."""
     import mitsuba as mi
     from tqdm import tqdm
-    from .figures import accuracy_vs_time
+    from .figures import accuracy_vs_time, error_vs_spp
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -308,49 +364,68 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
             notes.append(f"{sf.name}: {PEER_METHOD} not measured: {why}.")
             log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
         todo.append((sf, p, methods_of(plan, sf, methods, ours=ours) + peer))
-    total = sum(len(s) for _, _, runs in todo for _, s in runs)
+    total = sum(len(s) * (len(plan.films) if "rfilter" in sf.defaults else 1)
+                for sf, _, runs in todo for _, s in runs)
     bar = tqdm(total=total, desc="bench", unit="run", disable=not progress, dynamic_ncols=True)
-    for sf, p, runs in todo:
-        ref = get_reference(sf, p, plan.reference, cache_dir, progress=progress)
-        kinds = {BOX}
-        for m, _ in runs:
-            kinds.add(_gaussian_of(sf, p, _settings_of(sf, p, m)))
-        ref_images = {k: ref.image(k) for k in sorted(kinds)}
-        ref_info.append({"scene": sf.name, "spp": ref.spp, "supersample": ref.k,
-                         "path": str(ref.path), "seconds": ref.seconds, "cached": ref.cached,
-                         "convergence": {k: ref.convergence(k) for k in sorted(kinds)}})
-        for method, spps in runs:
-            target, tp = (sf, p) if method.peer else scene_for(sf, method, p)
-            settings = _settings_of(sf, p, method)
-            gauss = _gaussian_of(sf, p, settings)
-            refs = {BOX: ref_images[BOX], gauss: ref_images[gauss]}
-            bar.set_postfix_str(f"{sf.name} {method.name} {dict(method.settings) or ''}")
-            mi_scene = None
-            try:
-                if method.peer:
-                    scores, res = measure_peer(sf, p, refs, cache_dir)
-                    for ref_name, (e, f) in scores.items():
-                        records.append({"scene": sf.name, "method": method.name,
-                                        "settings": settings, "spp": 1, "rmse": e, "flip": f,
-                                        "reference": ref_name, **peer_fields(res)})
-                    bar.update(1)
-                    release_scenes()
-                    continue
-                mi_scene = load_scene(target, tp)
-                for spp in spps:
-                    scores, sec, spread, _ = measure(mi_scene, spp, refs)
-                    for ref_name, (e, f) in scores.items():
-                        records.append({"scene": sf.name, "method": method.name,
-                                        "settings": settings, "spp": spp, "seconds": sec,
-                                        "rmse": e, "flip": f, "reference": ref_name,
-                                        "seconds_spread": list(spread)})
-                    bar.update(1)
-            except Exception as e:  # one broken method must not lose the others
-                notes.append(f"{sf.name}: {method.name} {dict(method.settings) or ''} failed: "
-                             f"{root_message(e)}")
-                log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
-            del mi_scene
-            release_scenes()
+    for sf, p0, runs in todo:
+        ref = get_reference(sf, p0, plan.reference, cache_dir, progress=progress)
+        has_film = "rfilter" in sf.defaults
+        films = plan.films if has_film else tuple(sf.rfilter_types(p0)[:1])
+        for film in films:
+            p = {**p0, "rfilter": film} if has_film else p0
+            film_ref = film_name(film)
+            kinds = {film_ref}
+            if film == "box":  # the EWA kernel's own references (the filter alone)
+                for m, _ in runs:
+                    kinds.add(_gaussian_of(sf, p, _settings_of(sf, p, m)))
+            ref_images = {k: ref.image(k) for k in sorted(kinds)}
+            radius = _rfilter_radius(film)
+            mask = texture_only_mask(sf, p, radius + 0.5) if sf.uses_ellipse else None
+            ref_info.append({"scene": sf.name, "film": film, "spp": ref.spp,
+                             "supersample": ref.k, "path": str(ref.path),
+                             "seconds": ref.seconds, "cached": ref.cached,
+                             "texture_only_pixels": (float(mask.mean()) if mask is not None
+                                                     else None),
+                             "convergence": {k: ref.convergence(k) for k in sorted(kinds)}})
+            for method, spps in runs:
+                if method.peer and film != "box":
+                    continue  # (OpenImageIO has no pixel filter of its own)
+                target, tp = (sf, p) if method.peer else scene_for(sf, method, p)
+                settings = _settings_of(sf, p, method)
+                refs = {film_ref: ref_images[film_ref]}
+                if film == "box":
+                    gauss = _gaussian_of(sf, p, settings)
+                    refs[gauss] = ref_images[gauss]
+                bar.set_postfix_str(f"{sf.name} {film} {method.name} "
+                                    f"{dict(method.settings) or ''}")
+                mi_scene = None
+                common = {"scene": sf.name, "film": film, "method": method.name,
+                          "settings": settings}
+                try:
+                    if method.peer:
+                        scores, res = measure_peer(sf, p, refs, cache_dir)
+                        for ref_name, (e, f) in scores.items():
+                            records.append({**common, "spp": 1, "rmse": e, "flip": f,
+                                            "rmse_texture": None, "reference": ref_name,
+                                            **peer_fields(res)})
+                        bar.update(1)
+                        release_scenes()
+                        continue
+                    mi_scene = load_scene(target, tp)
+                    for spp in spps:
+                        scores, sec, spread, _ = measure(mi_scene, spp, refs, mask=mask)
+                        for ref_name, (e, f, et) in scores.items():
+                            records.append({**common, "spp": spp, "seconds": sec, "rmse": e,
+                                            "flip": f, "rmse_texture": et,
+                                            "reference": ref_name,
+                                            "seconds_spread": list(spread)})
+                        bar.update(1)
+                except Exception as e:  # one broken method must not lose the others
+                    notes.append(f"{sf.name} ({film} film): {method.name} "
+                                 f"{dict(method.settings) or ''} failed: {root_message(e)}")
+                    log(f"mi-ellipse bench: warning: {notes[-1]}", file=sys.stderr)
+                del mi_scene
+                release_scenes()
     bar.close()
     elapsed = time.perf_counter() - t_start
 
@@ -359,10 +434,18 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
     accuracy_vs_time([r for r in records if r["method"] != PEER_METHOD],
                      out_dir / "accuracy_vs_time.png", defaults=defaults,
                      title=f"Error vs render time, {mi.variant()}, {_machine()}")
+    error_vs_spp([r for r in records if r["method"] != PEER_METHOD],
+                 out_dir / "error_vs_spp.png", defaults=defaults,
+                 title=f"Error vs spp against each film's reference, {mi.variant()}")
     md = bench_markdown(records, ref_info, notes, plan, command, elapsed,
                         {sf.name: _default_settings(sf) for sf in scene_files})
     (out_dir / "bench.md").write_text(md)
     return records
+
+
+def _rfilter_radius(rfilter: str) -> float:
+    import mitsuba as mi
+    return float(mi.load_dict({"type": rfilter}).radius())
 
 
 def _default_settings(sf: SceneFile) -> Dict[str, float]:
@@ -384,6 +467,11 @@ def _machine() -> str:
     return f"{cpu}, {n} cores"
 
 
+def fmt_setting(k: str, v) -> str:
+    """``k=v`` of a record's setting (floats as %g, strings as they are)."""
+    return f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
+
+
 def _fmt_s(s: float) -> str:
     return f"{s * 1e3:.1f} ms" if s < 1 else f"{s:.2f} s"
 
@@ -392,20 +480,29 @@ def _pick(records, **kw):
     return [r for r in records if all(r.get(k) == v for k, v in kw.items())]
 
 
-def equal_error_summary(records: Sequence[dict], scene: str, settings: Mapping[str, float]
-                        ) -> Optional[dict]:
+def _film_records(records, film: str):
+    """The records of ``film`` (records of a run without films: box)."""
+    return [r for r in records if r.get("film", "box") == film]
+
+
+def equal_error_summary(records: Sequence[dict], scene: str, settings: Mapping[str, float],
+                        film: str = "box", key: str = "rmse") -> Optional[dict]:
     """EWA with ``settings`` at 1 spp against the ``bitmap:bilinear`` spp curve,
-    both against the box reference (the one supersampling converges to)."""
+    both against ``film``'s reference (what that film converges to), by
+    ``key`` (``rmse`` or ``rmse_texture``)."""
+    records = _film_records(records, film)
+    ref = film_name(film)
     ewa = [r for r in _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1,
-                            reference=BOX) if r["settings"] == dict(settings)]
-    bil = sorted(_pick(records, scene=scene, method="bitmap:bilinear", reference=BOX),
+                            reference=ref) if r["settings"] == dict(settings)]
+    bil = sorted(_pick(records, scene=scene, method="bitmap:bilinear", reference=ref),
                  key=lambda r: r["spp"])
-    if not ewa or not bil:
+    if not ewa or not bil or any(r.get(key) is None for r in ewa[:1] + bil):
         return None
     e = ewa[0]
-    eq = equal_error(e["rmse"], [r["spp"] for r in bil], [r["rmse"] for r in bil],
+    eq = equal_error(e[key], [r["spp"] for r in bil], [r[key] for r in bil],
                      [r["seconds"] for r in bil])
-    return {"ewa": e, "bilinear": bil, "match": eq, "ratio": eq["seconds"] / e["seconds"]}
+    return {"ewa": e, "bilinear": bil, "match": eq, "ratio": eq["seconds"] / e["seconds"],
+            "key": key}
 
 
 def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: float,
@@ -422,13 +519,18 @@ def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: 
         f"{datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}.",
         "",
         "Times are the median of 3 renders after a warm-up render (spread [min–max]), "
-        "one scene loaded at a time; the films use a box pixel filter. RMSE is of linear "
+        "one scene loaded at a time; every scene is measured with each film of the plan "
+        "(its `rfilter` parameter: `box`, and Mitsuba's default `gaussian`), each against "
+        "that film's own reference. RMSE is of linear "
         "radiance over all pixels and channels; FLIP is LDR-FLIP of the sRGB images "
         "(67 px/degree), both averaged over the 3 renders. `bitmap:*` is Mitsuba's "
         "`bitmap` with `path` (jittered samples); `ellipse_bitmap:*` is ours with "
-        "`ellipse_path` (its default: rays through pixel centres at 1 spp).",
+        "`ellipse_path` (its default: the centres of nx × ny strata, the pixel centre at "
+        "1 spp; `ewa` with the film's kernel unless `kernel=gaussian`).",
         "",
-        "**References.** `box`: the box-filtered pixel, what supersampling converges to — "
+        "**References.** `film:gaussian`: what the gaussian film converges to (the "
+        "supersampled render weighted by the film's rfilter). `box`: the box-filtered pixel, "
+        "what supersampling converges to with a box film — "
         "the fair target for every method. `gaussian(radius=r,alpha=a)`: the EWA kernel "
         "w = exp(−a·d²/r²) − exp(−a) over pixel distance d < r in screen space — the "
         "error of the texture filtering alone, without the box-vs-Gaussian difference "
@@ -454,47 +556,148 @@ def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: 
                      f"`{os.path.relpath(ri['path'])}` |")
     for n in notes:
         lines += ["", f"> Note: {n}"]
-    for scene in dict.fromkeys(r["scene"] for r in records):
+    all_records = records
+    lines += film_summary_lines(all_records, defaults_by_scene)
+    for scene in dict.fromkeys(r["scene"] for r in all_records):
         defaults = defaults_by_scene.get(scene, {})
-        lines += ["", f"## {scene}", ""]
-        summary = equal_error_summary(records, scene, defaults)
-        lines += _summary_lines(records, scene, summary, defaults)
-        best = _best_ewa(records, scene)
-        if best is not None and best["settings"] != dict(defaults):
-            diff = {k: v for k, v in best["settings"].items() if defaults.get(k) != v}
-            sb = equal_error_summary(records, scene, best["settings"])
-            lines += ["", "Most accurate EWA setting measured at 1 spp ("
-                      + ", ".join(f"{k}={v:g}" for k, v in diff.items()) + "):"]
-            lines += _summary_lines(records, scene, sb, best["settings"], checks=False)
-        lines += ["", "| method | settings | spp | time [min–max] | RMSE box | FLIP box | "
-                      "RMSE gauss | FLIP gauss | gaussian reference |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        box = [r for r in _pick(records, scene=scene, reference=BOX)
-               if r["method"] != PEER_METHOD]  # the peer has a table of its own
-        front = set(id(box[k]) for k in pareto_front([r["seconds"] for r in box],
-                                                      [r["rmse"] for r in box]))
-        for r in box:
-            g = [x for x in records if x["scene"] == scene and x["method"] == r["method"]
-                 and x["settings"] == r["settings"] and x["spp"] == r["spp"]
-                 and x["reference"] != BOX]
-            g = g[0] if g else None
-            diff = {k: v for k, v in r["settings"].items() if defaults.get(k) != v}
-            sets = ", ".join(f"{k}={v:g}" for k, v in diff.items()) or ("defaults" if
-                                                                      r["settings"] else "")
-            star = " ★" if id(r) in front else ""
-            lo, hi = r.get("seconds_spread", [r["seconds"]] * 2)
-            lines.append(
-                f"| {r['method']}{star} | {sets} | {r['spp']} | {_fmt_s(r['seconds'])} "
-                f"[{_fmt_s(lo)}–{_fmt_s(hi)}] | {r['rmse']:.5f} | {r['flip']:.4f} | "
-                + (f"{g['rmse']:.5f} | {g['flip']:.4f} | {g['reference']} |" if g else "| | |"))
-        lines += ["", "★: on the Pareto front (time, RMSE against box)."]
-        lines += _peer_lines(records, scene, defaults)
+        for film in dict.fromkeys(r.get("film", "box") for r in all_records
+                                  if r["scene"] == scene):
+            records = _film_records(all_records, film)
+            ref = film_name(film)
+            lines += ["", f"## {scene}, `{film}` film (reference `{ref}`)", ""]
+            summary = equal_error_summary(records, scene, defaults, film)
+            lines += _summary_lines(records, scene, summary, defaults,
+                                    checks=film == "box")
+            best = _best_ewa(records, scene, ref)
+            if best is not None and best["settings"] != dict(defaults):
+                diff = {k: v for k, v in best["settings"].items() if defaults.get(k) != v}
+                sb = equal_error_summary(records, scene, best["settings"], film)
+                lines += ["", "Most accurate EWA setting measured at 1 spp ("
+                          + ", ".join(fmt_setting(k, v) for k, v in diff.items()) + "):"]
+                lines += _summary_lines(records, scene, sb, best["settings"], checks=False)
+            lines += ["", f"| method | settings | spp | time [min–max] | RMSE | RMSE texture-only "
+                          f"| FLIP | RMSE gauss | FLIP gauss | gaussian reference |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            main = [r for r in _pick(records, scene=scene, reference=ref)
+                    if r["method"] != PEER_METHOD]  # the peer has a table of its own
+            front = set(id(main[k]) for k in pareto_front([r["seconds"] for r in main],
+                                                          [r["rmse"] for r in main]))
+            for r in main:
+                g = [x for x in records if x["scene"] == scene and x["method"] == r["method"]
+                     and x["settings"] == r["settings"] and x["spp"] == r["spp"]
+                     and x["reference"].startswith("gaussian")]
+                g = g[0] if g else None
+                diff = {k: v for k, v in r["settings"].items() if defaults.get(k) != v}
+                sets = ", ".join(fmt_setting(k, v) for k, v in diff.items()) or (
+                    "defaults" if r["settings"] else "")
+                star = " ★" if id(r) in front else ""
+                lo, hi = r.get("seconds_spread", [r["seconds"]] * 2)
+                tex = f"{r['rmse_texture']:.5f}" if r.get("rmse_texture") is not None else ""
+                lines.append(
+                    f"| {r['method']}{star} | {sets} | {r['spp']} | {_fmt_s(r['seconds'])} "
+                    f"[{_fmt_s(lo)}–{_fmt_s(hi)}] | {r['rmse']:.5f} | {tex} | {r['flip']:.4f} | "
+                    + (f"{g['rmse']:.5f} | {g['flip']:.4f} | {g['reference']} |" if g
+                       else "| | |"))
+            lines += ["", f"★: on the Pareto front (time, RMSE against `{ref}`)."]
+            if film == "box":
+                lines += _peer_lines(records, scene, defaults)
     lines += ["", "Plot: `accuracy_vs_time.png` (log-log; dashed: Pareto front)."]
     if defaults_by_scene:
         d = next(iter(defaults_by_scene.values()))
         lines += ["", "Ellipse settings \"defaults\": "
                   + ", ".join(f"{k}={v:g}" for k, v in d.items()) + " (the scenes' <default>s)."]
     return "\n".join(lines) + "\n"
+
+
+def film_summary(records, scene: str, film: str, defaults: Mapping[str, float]) -> dict:
+    """Issue 13's figures for one scene and film: RMSE (whole image and
+    texture-only) of ewa (film kernel), ewa kernel=gaussian and anisotropic
+    at 1 spp, the bilinear spp each equals, and ewa's spp sweep."""
+    recs = _film_records(records, film)
+    ref = film_name(film)
+    ewa = f"{ELLIPSE_TEXTURE}:ewa"
+    out = {"scene": scene, "film": film}
+    for key in ("rmse", "rmse_texture"):
+        bil = sorted(_pick(recs, scene=scene, method="bitmap:bilinear", reference=ref),
+                     key=lambda r: r["spp"])
+        rows = {
+            "ewa": [r for r in _pick(recs, scene=scene, method=ewa, spp=1, reference=ref)
+                    if r["settings"] == dict(defaults)],
+            "ewa_gaussian": [r for r in _pick(recs, scene=scene, method=ewa, spp=1,
+                                              reference=ref)
+                             if r["settings"] == {**defaults, "kernel": "gaussian"}],
+            "anisotropic": [r for r in _pick(recs, scene=scene,
+                                             method=f"{ELLIPSE_TEXTURE}:anisotropic",
+                                             spp=1, reference=ref)],
+        }
+        for name, rs in rows.items():
+            if not rs or rs[0].get(key) is None or not bil or bil[0].get(key) is None:
+                continue
+            eq = equal_error(rs[0][key], [r["spp"] for r in bil], [r[key] for r in bil],
+                             [r["seconds"] for r in bil])
+            out[f"{name}_{key}"] = rs[0][key]
+            out[f"{name}_{key}_spp"] = eq["spp"]
+            out[f"{name}_{key}_status"] = eq["status"]
+        sweep = sorted((r for r in _pick(recs, scene=scene, method=ewa, reference=ref)
+                        if r["settings"] == dict(defaults)), key=lambda r: r["spp"])
+        out[f"sweep_{key}"] = [(r["spp"], r[key]) for r in sweep if r.get(key) is not None]
+    return out
+
+
+def _spp_text(summary, key) -> str:
+    v = summary.get(f"{key}_spp")
+    if v is None:
+        return ""
+    status = summary.get(f"{key}_status")
+    return {"interpolated": f"≈ {v:.0f}", "below": f"≤ {v:.0f}"}.get(status, f"> {v:.0f}")
+
+
+def film_summary_lines(records, defaults_by_scene) -> List[str]:
+    """The summary table of issue 13 (films) and the spp sweeps."""
+    scenes = list(dict.fromkeys(r["scene"] for r in records))
+    films = list(dict.fromkeys(r.get("film", "box") for r in records))
+    lines = ["", "## Summary: each film against its own reference, 1 spp", "",
+             "RMSE (whole image / texture-only pixels: those whose every camera ray within "
+             "the film filter's radius + 0.5 px of the pixel centre hits the textured surface) "
+             "and, in brackets, the spp `bitmap` bilinear + `path` needs for the same error "
+             "(log-log interpolation on its curve; `>` where it never got there).", "",
+             "| scene | film | ewa (film kernel) | ewa kernel=gaussian | anisotropic | "
+             "ewa error non-increasing in spp |", "|---|---|---|---|---|---|"]
+    sweeps = []
+    for scene in scenes:
+        d = defaults_by_scene.get(scene, {})
+        for film in films:
+            if not _pick(_film_records(records, film), scene=scene):
+                continue
+            sm = film_summary(records, scene, film, d)
+            cells = []
+            for name in ("ewa", "ewa_gaussian", "anisotropic"):
+                parts = []
+                for key in ("rmse", "rmse_texture"):
+                    v = sm.get(f"{name}_{key}")
+                    parts.append("–" if v is None else
+                                 f"{v:.4f} ({_spp_text(sm, f'{name}_{key}')})")
+                cells.append(" / ".join(parts))
+            mono = []
+            for key in ("rmse", "rmse_texture"):
+                errs = [e for _, e in sm[f"sweep_{key}"]]
+                if len(errs) > 1:
+                    worst = max(b / a for a, b in zip(errs, errs[1:]))
+                    mono.append(("yes" if worst <= 1.0 else f"no (worst step ×{worst:.3f})"))
+            lines.append(f"| {scene} | {film} | " + " | ".join(cells) + " | "
+                         + " / ".join(mono) + " |")
+            if sm["sweep_rmse"]:
+                sweeps.append((scene, film, sm["sweep_rmse"], sm["sweep_rmse_texture"]))
+    if sweeps:
+        lines += ["", "ewa (film kernel) spp sweep, RMSE whole image / texture-only:", "",
+                  "| scene | film | " + " | ".join(f"{s} spp" for s, _ in sweeps[0][2]) + " |",
+                  "|---|---|" + "---|" * len(sweeps[0][2])]
+        for scene, film, whole, tex in sweeps:
+            tex_d = dict(tex)
+            lines.append(f"| {scene} | {film} | " + " | ".join(
+                f"{e:.4f} / {tex_d[s]:.4f}" if s in tex_d else f"{e:.4f}" for s, e in whole)
+                + " |")
+    return lines
 
 
 def peer_verdict(records, scene, defaults) -> Optional[dict]:
@@ -541,8 +744,9 @@ def _peer_lines(records, scene, defaults) -> List[str]:
     return lines
 
 
-def _best_ewa(records, scene) -> Optional[dict]:
-    ewa = _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1, reference=BOX)
+def _best_ewa(records, scene, reference=BOX) -> Optional[dict]:
+    ewa = _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1,
+                reference=reference)
     return min(ewa, key=lambda r: r["rmse"]) if ewa else None
 
 

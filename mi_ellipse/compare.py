@@ -25,7 +25,7 @@ import numpy as np
 from .bench import (PEER_METHOD, PEER_TIMING, Method, _gaussian_of, _settings_of, measure,
                     measure_peer, peer_fields, peer_runs, release_scenes, scene_for)
 from .metrics import flip_map
-from .reference import BOX, ReferenceSpec, get_reference
+from .reference import BOX, ReferenceSpec, film_name, get_reference
 from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
 
 __all__ = ["run_compare", "hardest_window", "DEFAULT_BUILTIN"]
@@ -83,14 +83,17 @@ def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
                              "did not register; see the warning above")
 
     ref = get_reference(sf, p, ref_spec, cache_dir, progress=progress)
-    box = ref.image(BOX)
+    # The reference is what the scene's film converges to (its rfilter).
+    film = (sf.rfilter_types(p) or ["box"])[0]
+    main = film_name(film)
+    box = ref.image(main)
     records, images = [], []
     bar = tqdm(total=len(runs), desc="compare", unit="render", disable=not progress,
                dynamic_ncols=True)
     for method, n in runs:
         settings = _settings_of(sf, p, method)
         gname = _gaussian_of(sf, p, settings)
-        refs = {BOX: box, gname: ref.image(gname)}
+        refs = {main: box, gname: ref.image(gname)}
         bar.set_postfix_str(f"{method.name} {n} spp")
         if method.peer:
             scores, res = measure_peer(sf, p, refs, cache_dir)
@@ -103,19 +106,22 @@ def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
             del mi_scene
             extra = {"seconds": sec, "seconds_spread": list(spread)}
         release_scenes()
-        for ref_name, (e, f) in scores.items():
-            records.append({"scene": sf.name, "method": method.name, "settings": settings,
-                            "spp": n, "rmse": e, "flip": f, "reference": ref_name, **extra})
-        images.append((method, n, img, scores[BOX], sec))
+        for ref_name, sc in scores.items():
+            records.append({"scene": sf.name, "film": film, "method": method.name,
+                            "settings": settings, "spp": n, "rmse": sc[0], "flip": sc[1],
+                            "reference": ref_name, **extra})
+        images.append((method, n, img, scores[main][:2], sec))
         write_png(out_dir / f"{method.name.replace(':', '_')}_{n}spp.png", img)
         bar.update(1)
     bar.close()
 
-    write_exr(out_dir / "reference_box.exr", {"RGB": box})
-    write_png(out_dir / "reference_box.png", box)
+    write_exr(out_dir / "reference_box.exr" if film == "box" else
+              out_dir / f"reference_{film}.exr", {"RGB": box})
+    write_png(out_dir / "reference_box.png" if film == "box" else
+              out_dir / f"reference_{film}.png", box)
     labels = [f"{m.name} · {n} spp\nRMSE {e:.4f} · FLIP {f:.3f} · {sec * 1e3:.1f} ms"
               + (" (Python lookups)" if m.peer else "") for m, n, _, (e, f), sec in images]
-    ref_label = f"reference (box, {ref.spp} spp)"
+    ref_label = f"reference ({film} film, {ref.spp} spp)"
     panels = [(ref_label, box)] + [(lab, img) for lab, (_, _, img, _, _) in zip(labels, images)]
     title = f"{sf.name}: " + ", ".join(f"{k}={v}" for k, v in p.items()) if p else sf.name
     side_by_side(panels, out_dir / "compare.png", title=title)
@@ -130,32 +136,34 @@ def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
                 in zip(labels, images)]
     flip_maps = [(lab, flip_map(img, box)) for lab, (_, _, img, _, _) in zip(labels, images)]
     vmax = float(np.percentile(np.concatenate([m.ravel() for _, m in abs_maps]), 99.5)) or 1.0
-    error_maps([("|error| vs box reference", abs_maps, vmax),
-                ("FLIP vs box reference", flip_maps, 1.0)], out_dir / "errors.png",
-               title=f"{sf.name}: error against the box reference")
+    error_maps([(f"|error| vs {film} film reference", abs_maps, vmax),
+                (f"FLIP vs {film} film reference", flip_maps, 1.0)], out_dir / "errors.png",
+               title=f"{sf.name}: error against the {film} film's reference")
 
     (out_dir / "compare.json").write_text(json.dumps(records, indent=1))
-    (out_dir / "compare.md").write_text(_markdown(sf, p, records, ref, rect, crop is None))
+    (out_dir / "compare.md").write_text(_markdown(sf, p, records, ref, rect, crop is None,
+                                                  film))
     return records
 
 
-def _markdown(sf, params, records, ref, rect, auto) -> str:
+def _markdown(sf, params, records, ref, rect, auto, film="box") -> str:
+    main = film_name(film)
     lines = [f"# {sf.name}: filter comparison", "",
              f"Scene `{sf.path}`" + (f" with {', '.join(f'{k}={v}' for k, v in params.items())}"
-                                     if params else "") + ". Box pixel filter.",
+                                     if params else "") + f". Film: `{film}`.",
              f"Reference: Mitsuba `bitmap` (bilinear) + `path`, {ref.spp} spp on a "
              f"{ref.k}× finer film; estimated RMSE of the box reference itself "
-             f"{ref.convergence(BOX):.5f}. "
+             f"{ref.convergence(main):.5f}. "
              "`box` is what supersampling converges to (the fair target); "
              "`gaussian(...)` is EWA's own screen-space kernel (the error of the filtering "
              "alone).",
              f"Crop: {'hardest' if auto else 'given'} region (x, y, w, h) = {rect}.", "",
-             "| method | spp | ms [min–max] | RMSE box | FLIP box | RMSE gauss | FLIP gauss "
+             "| method | spp | ms [min–max] | RMSE film | FLIP film | RMSE gauss | FLIP gauss "
              "| gaussian reference |",
              "|---|---|---|---|---|---|---|---|"]
-    for r in [r for r in records if r["reference"] == BOX]:
+    for r in [r for r in records if r["reference"] == main]:
         g = next(x for x in records if x["method"] == r["method"] and x["spp"] == r["spp"]
-                 and x["reference"] != BOX)
+                 and x["reference"] != main)
         lo, hi = r["seconds_spread"]
         lines.append(f"| {r['method']} | {r['spp']} | {r['seconds'] * 1e3:.1f} "
                      f"[{lo * 1e3:.1f}–{hi * 1e3:.1f}] | {r['rmse']:.5f} | {r['flip']:.4f} | "

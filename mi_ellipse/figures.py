@@ -113,7 +113,8 @@ def series_label(rec: dict, defaults: Optional[dict] = None) -> str:
             if defaults is None or defaults.get(k) != v}
     if not diff:
         return rec["method"]
-    return rec["method"] + " (" + ", ".join(f"{k}={v:g}" for k, v in diff.items()) + ")"
+    fmt = lambda k, v: f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
+    return rec["method"] + " (" + ", ".join(fmt(k, v) for k, v in diff.items()) + ")"
 
 
 def accuracy_vs_time(records: Sequence[dict], path: Path, defaults: Optional[dict] = None,
@@ -128,7 +129,7 @@ def accuracy_vs_time(records: Sequence[dict], path: Path, defaults: Optional[dic
     plt = _plt()
     from matplotlib.ticker import NullFormatter
     scenes = list(OrderedDict.fromkeys(r["scene"] for r in records))
-    kinds = [k for k in ("box", "gaussian")
+    kinds = [k for k in ("box", "film:gaussian", "gaussian")
              if any(_kind(r["reference"]) == k for r in records)]
     fig, axes = plt.subplots(len(scenes), len(kinds), squeeze=False,
                              figsize=(7.0 * len(kinds), 5.2 * len(scenes)))
@@ -173,8 +174,9 @@ def accuracy_vs_time(records: Sequence[dict], path: Path, defaults: Optional[dic
             ax.grid(True, which="both", lw=0.3, alpha=0.5)
             ax.set_xlabel("render time [s] (median of 3, after a warm-up)")
             ax.set_ylabel("RMSE (linear radiance)")
-            what = ("the box reference (what supersampling converges to)" if kind == "box" else
-                    "each run's matching screen-space Gaussian (EWA's kernel)")
+            what = {"box": "the box film's reference (what supersampling converges to)",
+                    "gaussian": "each run's matching screen-space Gaussian (EWA's kernel)"
+                    }.get(kind, f"the `{kind[5:]}` film's reference")
             ax.set_title(f"{scene}: error against {what}", fontsize=9)
             ax.legend(fontsize=6, loc="best")
     return _save(fig, path, title, dpi, title_size=10)
@@ -182,3 +184,48 @@ def accuracy_vs_time(records: Sequence[dict], path: Path, defaults: Optional[dic
 
 def _kind(reference: str) -> str:
     return "gaussian" if reference.startswith("gaussian") else reference
+
+
+def error_vs_spp(records: Sequence[dict], path: Path, defaults: Optional[dict] = None,
+                 title: str = "", dpi: int = 110) -> Path:
+    """Log-log RMSE against spp, one panel per (scene, film): ``ewa`` with the
+    film's kernel (whole image and texture-only pixels), ``bitmap`` bilinear
+    + ``path`` beside it, each against the film's own reference."""
+    plt = _plt()
+    from .reference import film_name
+    pairs = list(OrderedDict.fromkeys((r["scene"], r.get("film", "box")) for r in records))
+    ncols = 2
+    nrows = (len(pairs) + ncols - 1) // ncols
+    fig, axes = plt.subplots(nrows, ncols, squeeze=False, figsize=(6.0 * ncols, 4.2 * nrows))
+    for ax, (scene, film) in zip(axes.ravel(), pairs):
+        ref = film_name(film)
+        recs = [r for r in records if r["scene"] == scene and r.get("film", "box") == film
+                and r["reference"] == ref]
+        series = [("bitmap:bilinear + path", "#111111",
+                   [r for r in recs if r["method"] == "bitmap:bilinear"]),
+                  ("ewa (film kernel)", "#d62728",
+                   [r for r in recs if r["method"] == "ellipse_bitmap:ewa"
+                    and (defaults is None or r["settings"] == dict(defaults))])]
+        for label, color, rs in series:
+            rs = sorted(rs, key=lambda r: r["spp"])
+            if not rs:
+                continue
+            ax.plot([r["spp"] for r in rs], [r["rmse"] for r in rs], "-o", color=color, ms=4,
+                    label=f"{label}, whole image")
+            tex = [r for r in rs if r.get("rmse_texture") is not None]
+            if tex:
+                ax.plot([r["spp"] for r in tex], [r["rmse_texture"] for r in tex], ":s",
+                        color=color, ms=3, label=f"{label}, texture-only pixels")
+            for r in rs:
+                ax.annotate(f"{r['seconds'] * 1e3:.0f} ms", (r["spp"], r["rmse"]), fontsize=5,
+                            textcoords="offset points", xytext=(3, 3), color=color)
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.grid(True, which="both", lw=0.3, alpha=0.5)
+        ax.set_xlabel("samples per pixel (labels: render time)")
+        ax.set_ylabel("RMSE against the film's reference")
+        ax.set_title(f"{scene}, {film} film", fontsize=9)
+        ax.legend(fontsize=6, loc="best")
+    for ax in axes.ravel()[len(pairs):]:
+        ax.axis("off")
+    return _save(fig, path, title, dpi, title_size=10)

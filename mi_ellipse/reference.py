@@ -18,6 +18,13 @@ that one supersampled image come both references the benchmark uses:
     separates the error of filtering from the choice of kernel. Box-filtered
     supersampling does not converge to it.
 
+``film:<rfilter>`` (e.g. ``film:gaussian``, Mitsuba's default film)
+    the sum over sub-pixels weighted by the film's reconstruction filter
+    ``f(dx) f(dy)`` (its own ``eval``) around the pixel centre, normalised
+    by the weights inside the film: what a film with that ``rfilter``
+    converges to (it splats only samples inside the image). ``film:box`` is
+    ``box``.
+
 How converged a reference is: half the RMSE between the images of the two
 halves estimates the RMSE of their mean against the limit
 (:meth:`Reference.convergence`).
@@ -39,7 +46,8 @@ from .metrics import rmse
 from .scenes import SceneFile, builtin_twin, load_scene, release_scenes, supersampled
 
 __all__ = ["ReferenceSpec", "Reference", "get_reference", "box_downsample",
-           "gaussian_downsample", "gaussian_kernel", "gaussian_name", "default_cache_dir", "BOX"]
+           "gaussian_downsample", "gaussian_kernel", "gaussian_name", "default_cache_dir", "BOX",
+           "film_name", "film_kernel_weights"]
 
 BOX = "box"
 #: Lanes per reference pass (Dr.Jit's wavefront memory grows with it).
@@ -84,6 +92,51 @@ def gaussian_name(radius: float, alpha: float) -> str:
     return f"gaussian(radius={radius:g},alpha={alpha:g})"
 
 
+def film_name(rfilter: str) -> str:
+    """The reference kind a film with ``rfilter`` converges to."""
+    return BOX if rfilter == "box" else f"film:{rfilter}"
+
+
+def film_kernel_weights(k: int, rfilter: str) -> Tuple[np.ndarray, int]:
+    """Sub-pixel weights of a Mitsuba ``rfilter`` (its ``eval``, separable):
+    as :func:`gaussian_kernel`, (K, q0)."""
+    import mitsuba as mi
+    from .film_kernel import filter_function
+    rf = mi.load_dict({"type": rfilter})
+    radius = float(rf.radius())
+    q0 = math.floor(k / 2 - 0.5 - radius * k)
+    q1 = math.ceil(k / 2 - 0.5 + radius * k)
+    off = (np.arange(q0, q1 + 1) + 0.5 - k / 2) / k
+    f = filter_function(rf)(off)
+    return np.outer(f, f), q0
+
+
+def _weighted_downsample(sup: np.ndarray, k: int, kern: np.ndarray, q0: int) -> np.ndarray:
+    """Pixel values of ``sup`` (H·k, W·k, C) under sub-pixel weights ``kern``
+    starting at sub-pixel offset ``q0``; sub-pixels outside the film have no
+    weight, so border pixels are normalised by the weights that remain."""
+    hk, wk, c = sup.shape
+    h, w = hk // k, wk // k
+    n = kern.shape[0]
+    pad = max(0, -q0, q0 + n - k)
+    sp = np.zeros((hk + 2 * pad, wk + 2 * pad, c), dtype=np.float64)
+    sp[pad:pad + hk, pad:pad + wk] = sup
+    inside = np.zeros(sp.shape[:2], dtype=np.float64)
+    inside[pad:pad + hk, pad:pad + wk] = 1.0
+    acc = np.zeros((h, w, c))
+    wsum = np.zeros((h, w))
+    for a in range(n):
+        y0 = pad + q0 + a
+        for b in range(n):
+            wt = kern[a, b]
+            if wt == 0.0:
+                continue
+            x0 = pad + q0 + b
+            acc += wt * sp[y0:y0 + h * k:k, x0:x0 + w * k:k]
+            wsum += wt * inside[y0:y0 + h * k:k, x0:x0 + w * k:k]
+    return (acc / wsum[..., None]).astype(np.float32)
+
+
 def box_downsample(sup: np.ndarray, k: int) -> np.ndarray:
     """Mean of each k×k block of ``sup`` (H·k, W·k, C) → (H, W, C)."""
     hk, wk = sup.shape[:2]
@@ -117,27 +170,8 @@ def gaussian_downsample(sup: np.ndarray, k: int, radius: float, alpha: float) ->
     Sub-pixels outside the film have no weight (the film only sees samples
     inside it), so border pixels are normalised by the weights that remain.
     """
-    hk, wk, c = sup.shape
-    h, w = hk // k, wk // k
     kern, q0 = gaussian_kernel(k, radius, alpha)
-    n = kern.shape[0]
-    pad = max(0, -q0, q0 + n - k)
-    sp = np.zeros((hk + 2 * pad, wk + 2 * pad, c), dtype=np.float64)
-    sp[pad:pad + hk, pad:pad + wk] = sup
-    inside = np.zeros(sp.shape[:2], dtype=np.float64)
-    inside[pad:pad + hk, pad:pad + wk] = 1.0
-    acc = np.zeros((h, w, c))
-    wsum = np.zeros((h, w))
-    for a in range(n):
-        y0 = pad + q0 + a
-        for b in range(n):
-            wt = kern[a, b]
-            if wt == 0.0:
-                continue
-            x0 = pad + q0 + b
-            acc += wt * sp[y0:y0 + h * k:k, x0:x0 + w * k:k]
-            wsum += wt * inside[y0:y0 + h * k:k, x0:x0 + w * k:k]
-    return (acc / wsum[..., None]).astype(np.float32)
+    return _weighted_downsample(sup, k, kern, q0)
 
 
 @dataclass
@@ -160,6 +194,8 @@ class Reference:
     def _filter(self, kind: str, img: np.ndarray) -> np.ndarray:
         if kind == BOX:
             return box_downsample(img, self.k)
+        if kind.startswith("film:"):
+            return _weighted_downsample(img, self.k, *film_kernel_weights(self.k, kind[5:]))
         radius, alpha = _parse_gaussian(kind)
         return gaussian_downsample(img, self.k, radius, alpha)
 
@@ -179,8 +215,8 @@ class Reference:
 
 def _parse_gaussian(kind: str) -> Tuple[float, float]:
     if not (kind.startswith("gaussian(") and kind.endswith(")")):
-        raise ValueError(f"Reference: unknown kind '{kind}', must be 'box' or "
-                         "'gaussian(radius=R,alpha=A)'")
+        raise ValueError(f"Reference: unknown kind '{kind}', must be 'box', 'film:<rfilter>' "
+                         "or 'gaussian(radius=R,alpha=A)'")
     fields = dict(p.split("=") for p in kind[len("gaussian("):-1].split(","))
     return float(fields["radius"]), float(fields["alpha"])
 
@@ -192,6 +228,7 @@ def _reference_params(scene: SceneFile, params: Mapping[str, str]) -> Dict[str, 
     used = twin.referenced_params()
     out = {k: str(v) for k, v in {**twin.defaults, **params}.items() if k in used}
     out.pop("spp", None)
+    out.pop("rfilter", None)  # rendered with box sub-pixels; films are filters of it
     if "filter_type" in out:
         out["filter_type"] = "bilinear"
     return out
