@@ -593,8 +593,19 @@ def _define_class():
         # ------------------------------------------- differentiable rendering
         def render_forward(self, scene, params=None, sensor=0, seed=0, spp=0):
             """Forward-mode derivative of the image (``mi.render`` calls it
-            for ``dr.forward_to``): the gradient image, AOVs zero."""
-            return self._render_ad(scene, sensor, seed, spp, dr.ADMode.Forward)
+            for ``dr.forward_to``): the gradient image, AOVs zero.
+
+            With footprint textures it runs in Dr.Jit's evaluated mode (loops
+            and calls as separate kernels): Dr.Jit 1.5 does not
+            forward-propagate a texel tangent into a symbolic loop (the EWA
+            sum) inside a symbolic call (the BSDF or emitter) -- a zero or an
+            "isolate_grad() scope" error. Same values, more memory: forward
+            mode is for gradient images of small renders."""
+            if not self.traces_differentials(scene):
+                return self._render_ad(scene, sensor, seed, spp, dr.ADMode.Forward)
+            with dr.scoped_set_flag(dr.JitFlag.SymbolicLoops, False), \
+                    dr.scoped_set_flag(dr.JitFlag.SymbolicCalls, False):
+                return self._render_ad(scene, sensor, seed, spp, dr.ADMode.Forward)
 
         def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
             """Reverse-mode derivative (``mi.render`` calls it for
