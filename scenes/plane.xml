@@ -3,8 +3,9 @@
 
   The plane is an `area` emitter whose radiance is the texture, seen directly
   (max_depth 1): the image is noise-free apart from pixel sampling, so every
-  difference between methods is texture filtering. Box pixel filter: a pixel is
-  the mean radiance over its square. Texel ≈ 0.01 world units; the nearest rows
+  difference between methods is texture filtering. Box pixel filter by default
+  (a pixel is the mean radiance over its square); -D rfilter=gaussian gives
+  Mitsuba's default film. Texel ≈ 0.01 world units; the nearest rows
   see ~1.3 texels per pixel (near field), the horizon row thousands.
 
   Textured with `ellipse_bitmap` and rendered with `ellipse_path` (mi_ellipse);
@@ -14,6 +15,8 @@
   Parameters (-D key=value):
     filter_type       nearest|bilinear|trilinear|anisotropic|ewa  (ewa)
     spp               samples per pixel                             (1)
+    rfilter           the film's pixel filter: box|gaussian|tent|...  (box)
+    kernel            ewa's kernel: film (the film's) | gaussian      (film)
     res, res_y        film width, height; mi-ellipse sets res_y = 3/4 res
                       when only res is given                        (256, 192)
     radius            EWA footprint radius in pixels                (0.8)
