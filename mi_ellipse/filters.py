@@ -52,6 +52,8 @@ _RECURRENCE_MAX_ALPHA = 20.0
 # 72, 77 ms per 10^6 with an exp2 per texel; with the weight recurrence and
 # consecutive indices 4, 5, 6, 8 gave 61, 60, 63, 65 ms).
 _UNROLL = 4
+# The same for the film kernel's loop (two table lookups a texel).
+_FILM_UNROLL = 2
 _LOG2_E = 1.0 / math.log(2.0)
 
 
@@ -633,21 +635,28 @@ class Lookups:
         msx, msy = dr.select(along_y, m01, m00), dr.select(along_y, m11, m10)
         mtx, mty = dr.select(along_y, m00, m01), dr.select(along_y, m10, m11)
 
-        def interval(ms, mt, r, dt):
-            # ds with |ms ds + mt dt| <= r (all of it, or none, if ms ~ 0).
+        def interval_of(ms, mt, r):
+            # ds with |ms ds + mt dt| <= r: [slope dt - half, slope dt + half],
+            # or, if ms ~ 0, all of the line or none of it.
             flat = dr.abs(ms) * es <= 1e-6 * r
             inv_ms = dr.rcp(dr.select(flat, 1.0, ms))
-            mid = -mt * dt * inv_ms
-            half = r * dr.abs(inv_ms)
-            hit = dr.abs(mt * dt) <= r
-            lo = dr.select(flat, dr.select(hit, -es, 1.0), mid - half)
-            hi = dr.select(flat, dr.select(hit, es, -1.0), mid + half)
-            return lo, hi
+            slope, half = -mt * inv_ms, r * dr.abs(inv_ms)
+
+            def interval(dt):
+                hit = dr.abs(mt * dt) <= r
+                mid = slope * dt
+                lo = dr.select(flat, dr.select(hit, -es, 1.0), mid - half)
+                hi = dr.select(flat, dr.select(hit, es, -1.0), mid + half)
+                return lo, hi
+            return interval
+
+        interval_x = interval_of(msx, mtx, rx)
+        interval_y = interval_of(msy, mty, ry)
 
         def span(t):
             dt = t - ct
-            lo1, hi1 = interval(msx, mtx, rx, dt)
-            lo2, hi2 = interval(msy, mty, ry, dt)
+            lo1, hi1 = interval_x(dt)
+            lo2, hi2 = interval_y(dt)
             lo = dr.maximum(dr.maximum(lo1, lo2), -es)
             hi = dr.minimum(dr.minimum(hi1, hi2), es)
             return dr.ceil(cs + lo), dr.floor(cs + hi)
@@ -658,20 +667,26 @@ class Lookups:
         ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
         def body(s, s_end, t, acc, wsum, *count):
-            inside = s <= s_end
-            ds, dt = s - cs, t - ct
-            px, py = dr.fma(msx, ds, mtx * dt), dr.fma(msy, ds, mty * dt)
-            kx = weight(px, kx_tab, base_x, frac_x)
-            ky = weight(py, ky_tab, base_y, frac_y)
-            w = dr.select(inside, kx * ky, 0.0)
+            # _FILM_UNROLL texels of the span per iteration: the line's wrap,
+            # the next span and the loop test are shared by them.
+            dt = t - ct
             line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
-            idx = line + mi.UInt32(self.wrap(s, ns, inv_ns)) * stride_s
-            texel = self.gather_index(idx, inside & (w != 0.0))
-            acc = dr.fma(texel - ref, w, acc)
-            wsum = wsum + w
-            if count:
-                count = (count[0] + dr.select(inside, 1, 0),)
-            s = s + 1.0
+            ds = s - cs
+            px, py = dr.fma(msx, ds, mtx * dt), dr.fma(msy, ds, mty * dt)
+            sw = self.wrap(s, ns, inv_ns)
+            for k in range(_FILM_UNROLL):
+                if k:
+                    px, py = px + msx, py + msy
+                    sw = self.step_wrapped(sw, s + float(k), ns, inv_ns)
+                inside = s + float(k) <= s_end
+                w = dr.select(inside, weight(px, kx_tab, base_x, frac_x)
+                              * weight(py, ky_tab, base_y, frac_y), 0.0)
+                texel = self.gather_index(line + mi.UInt32(sw) * stride_s, inside & (w != 0.0))
+                acc = dr.fma(texel - ref, w, acc)
+                wsum = wsum + w
+                if count:
+                    count = (count[0] + dr.select(inside, 1, 0),)
+            s = s + float(_FILM_UNROLL)
             next_line = s > s_end
             t = dr.select(next_line, t + 1.0, t)
             s0, s1 = span(t)
