@@ -274,7 +274,8 @@ def measure_peer(sf: SceneFile, params: Mapping[str, str], refs: Mapping[str, np
     """Render ``sf`` with OIIO's TextureSystem (:func:`oiio_peer.render_peer`);
     returns ({reference: (rmse, flip)}, the :class:`oiio_peer.PeerResult`)."""
     from .oiio_peer import render_peer
-    res = render_peer(sf, params, cache_dir)
+    # (The peer's own scene has no film to filter: the rfilter is not its.)
+    res = render_peer(sf, {k: v for k, v in params.items() if k != "rfilter"}, cache_dir)
     scores = {name: (rmse(res.image, ref), flip(res.image, ref)) for name, ref in refs.items()}
     # Lit in the reference but not seen directly (the floor in mirror.xml's sphere).
     ref = refs[BOX] if BOX in refs else next(iter(refs.values()))
@@ -316,7 +317,11 @@ def methods_of(plan: Plan, scene: SceneFile, only: Optional[Sequence[Method]] = 
                 continue
             for v in values:
                 if float(declared[key]) != float(v):
-                    runs.append((Method(f"{ELLIPSE_TEXTURE}:{ft}", ((key, float(v)),)), spp))
+                    # (radius shapes only the Gaussian kernel: its sweep is of that)
+                    extra = GAUSSIAN_KERNEL if (ft == "ewa" and key == "radius"
+                                                and "kernel" in declared) else ()
+                    runs.append((Method(f"{ELLIPSE_TEXTURE}:{ft}",
+                                        ((key, float(v)),) + extra), spp))
     if only is not None:
         names = {m.name for m in only}
         runs = [(m, s) for m, s in runs if m.name in names]
