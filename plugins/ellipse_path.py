@@ -332,10 +332,39 @@ def _define_class():
         calling ``sample()``; ``sample()`` undoes that, so calling it from
         either loop gives the same partials.
 
+        *Differentiable rendering* (AD variants: ``llvm_ad_rgb``,
+        ``cuda_ad_rgb``, ...): ``mi.render(scene, params, spp, seed,
+        seed_grad)`` followed by ``dr.backward`` (reverse mode) or
+        ``dr.forward_to`` (forward mode) works as with Mitsuba's ``prb``:
+        path replay backpropagation (Vicini et al. 2021), so the backward
+        pass's memory does not grow with ``max_depth``. The primal image is
+        ``render()``'s; the gradient pass replays exactly the samples of
+        ``render()`` with ``seed_grad`` (strata, footprints, specular chains,
+        the ``differentials = auto`` gating, the film kernel reported to
+        ``kernel=film`` textures in the primal and the gradient passes), so
+        its gradients are those of the image ``mi.render`` returns for that
+        seed: finite differences of renders with ``seed = seed_grad`` check
+        them. Differentiated, as ``prb``: texels (``data`` of
+        ``ellipse_bitmap``, every ``filter_type``, and of ``bitmap``), BSDF
+        and emitter values and textures, reached directly, through specular
+        chains and by next-event estimation; uv and positions follow shape
+        parameters as in ``prb`` (no projective sampling: no visibility
+        gradients). **The footprint is detached**: ``si.duv_dx``/``si.duv_dy``
+        carry no gradient, so the lookups' derivative with respect to
+        geometry ignores how the filter's size and shape change with it (a
+        small effect, measured nowhere). Footprint AOVs have no gradient.
+        Delta BSDFs are sampled detached (``prb``'s behaviour): a parameter
+        whose only influence is through one (a smooth conductor's
+        ``specular_reflectance``) is a ``RuntimeError`` naming the cause, as
+        is any render whose replay depends on no differentiated parameter,
+        never a silent zero gradient. Forward mode runs in Dr.Jit's evaluated
+        mode where footprint textures are traced (see ``render_forward``).
+        Variants without AD (``scalar_*``) raise in ``render_forward`` /
+        ``render_backward``. Measured (``scripts/ad_bench.py``): backward
+        peak memory flat in ``max_depth``; time in the README.
+
         .. warning::
-            Polarized variants are not supported, nor differentiable
-            rendering (``render_forward``/``render_backward``) with
-            differentials.
+            Polarized variants are not supported.
 
         .. tab-set-code::
 
