@@ -38,7 +38,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .pyramid import level_sizes
+from .pyramid import check_levels, level_sizes
 
 __all__ = ["MipmapError", "ExrLayout", "read_layout", "is_exr", "read_levels", "write_mipmap",
            "texture_levels", "file_level_sizes", "channel_types"]
@@ -228,9 +228,12 @@ def read_levels(path, first: int = 0) -> Tuple[List[Optional[np.ndarray]], ExrLa
     if layout.level_mode == RIPMAP_LEVELS:
         raise MipmapError(f"mipmap_exr: '{path}' is a RIPMAP_LEVELS file; only MIPMAP_LEVELS "
                           "files are read as pyramids")
-    levels = [_pixels(_level_file(layout, l, path), path) if l >= first else None
-              for l in range(len(layout.sizes))]
-    return levels, layout
+    return _decode_levels(layout, path, first), layout
+
+
+def _decode_levels(layout: ExrLayout, name: str, first: int) -> List[Optional[np.ndarray]]:
+    return [_pixels(_level_file(layout, l, name), name) if l >= first else None
+            for l in range(len(layout.sizes))]
 
 
 def channel_types(layout: ExrLayout) -> Dict[str, int]:
@@ -260,21 +263,17 @@ def write_mipmap(path, levels: Sequence[np.ndarray], tile_size: int = 64,
     H, W, C = levels[0].shape
     if C not in (1, 3):
         raise ValueError(f"write_mipmap(): levels need 1 or 3 channels, got {C}")
-    expected = level_sizes(W, H)
-    got = [(lv.shape[1], lv.shape[0]) for lv in levels]
-    if got != expected or any(lv.shape[2] != C for lv in levels):
-        raise ValueError(f"write_mipmap(): levels must have sizes {expected} and {C} "
-                         f"channel(s), got {got}")
+    check_levels(levels, W, H, C, "write_mipmap()")
     key = "NO" if compression.lower() == "none" else compression.upper()
     comp = getattr(OpenEXR, f"{key}_COMPRESSION", None)
     if comp is None:
         raise ValueError(f"write_mipmap(): unknown compression '{compression}'")
     dtype = np.float16 if half else np.float32
 
-    def tiled(level, mode):
+    def tiled(level):
         td = OpenEXR.TileDescription()
         td.xSize = td.ySize = int(tile_size)
-        td.mode, td.roundingMode = mode, OpenEXR.ROUND_UP
+        td.mode, td.roundingMode = OpenEXR.ONE_LEVEL, OpenEXR.ROUND_UP
         header = {"compression": comp, "type": OpenEXR.tiledimage, "tiles": td}
         for k, v in (metadata or {}).items():
             header[str(k)] = str(v)
@@ -285,19 +284,25 @@ def write_mipmap(path, levels: Sequence[np.ndarray], tile_size: int = 64,
             f.write(buf)
         return buf.getvalue()
 
-    # The header comes from the library (MIPMAP_LEVELS, ROUND_UP); the chunks
-    # of every level from single-level files of the same settings.
-    base = read_layout(tiled(levels[0], OpenEXR.MIPMAP_LEVELS), str(path))
-    if base.sizes != expected:
-        raise AssertionError(f"write_mipmap(): level sizes {base.sizes} != {expected}")
-    chunks = []
+    # Every level is encoded once, by the library, as a single-level file of
+    # the same settings; the header is level 0's with its level mode set to
+    # MIPMAP_LEVELS (byte for byte what the library writes for that mode:
+    # the reverse of _level_file's patch).
+    chunks, header = [], None
     for l, lv in enumerate(levels):
-        single = read_layout(tiled(lv, OpenEXR.ONE_LEVEL), str(path))
+        single = read_layout(tiled(lv), str(path))
+        if header is None:
+            header = bytearray(single.data[:single.header_end])
+            struct.pack_into("<B", header, single.attrs["tiles"][1] + 8,
+                             MIPMAP_LEVELS | ROUND_UP << 4)
         for k, off in enumerate(single.offsets()):
             cx, cy, _, _, size = _CHUNK_HEAD.unpack_from(single.data, int(off))
             body = single.data[int(off) + _CHUNK_HEAD.size:int(off) + _CHUNK_HEAD.size + size]
             chunks.append(_CHUNK_HEAD.pack(cx, cy, l, l, size) + body)
-    header = base.data[:base.header_end]
+    sizes = read_layout(bytes(header), str(path)).sizes
+    if sizes != level_sizes(W, H):
+        raise AssertionError(f"write_mipmap(): level sizes {sizes} != {level_sizes(W, H)}")
+    header = bytes(header)
     table_end = len(header) + 8 * len(chunks)
     starts = np.cumsum([0] + [len(c) for c in chunks[:-1]], dtype=np.int64) + table_end
     path = Path(path)
@@ -322,34 +327,42 @@ def texture_levels(path, texels: np.ndarray, name: str = "ellipse_bitmap",
     the file. Raises :class:`MipmapError` for a mip-mapped file with missing
     levels.
     """
-    if not is_exr(path):
-        return None
-    with open(path, "rb") as f:
-        head = f.read(1 << 16)
+    # One open: the header decides from its first 64 KiB, the rest of the
+    # file is read only for a mip map we use.
     try:
-        layout = read_layout(head, str(path))
-        types = channel_types(layout)
-    except (MipmapError, KeyError, ValueError, struct.error):
-        return None  # multi-part, deep, odd or huge header: the loader's level 0 only
-    if not layout.tiled or layout.level_mode != MIPMAP_LEVELS:
+        f = open(path, "rb")
+    except OSError:
         return None
-    color = ["R", "G", "B"] if {"R", "G", "B"} <= set(types) else ["Y"] if "Y" in types else []
-    H, W = texels.shape[:2]
-    if not color or len(color) != texels.shape[2] or layout.sizes[0] != (W, H):
-        return None
-    say = warn or (lambda message: None)
-    ours = level_sizes(W, H)
-    if layout.sizes != ours:
-        mode = "ROUND_UP" if layout.rounding == ROUND_UP else "ROUND_DOWN"
-        say(f"{name}: '{path}' has mip levels {layout.sizes[:4]}... ({mode}), not the sizes "
-            f"ellipse_bitmap uses ({ours[:4]}..., halving rounded up); its levels are ignored "
-            "and the pyramid is built from level 0 (write the file with `mi-ellipse maketx` "
-            "to load it ready-made)")
-        return None
-    half = all(types[c] == 1 for c in color)
-    if fmt == "uint8" or (fmt == "float16" and not half):
-        say(f"{name}: parameter 'format' = \"{fmt}\" rounds the texels of '{path}'; the "
-            "pyramid is built from them instead of taken from the file's levels")
-        return None
-    levels, _ = read_levels(path, first=1)
-    return [texels] + levels[1:]
+    with f:
+        head = f.read(1 << 16)
+        if head[:4] != _MAGIC:
+            return None
+        try:
+            layout = read_layout(head, str(path))
+            types = channel_types(layout)
+        except (MipmapError, KeyError, ValueError, struct.error):
+            return None  # multi-part, deep, odd or huge header: the loader's level 0 only
+        if not layout.tiled or layout.level_mode != MIPMAP_LEVELS:
+            return None
+        color = ["R", "G", "B"] if {"R", "G", "B"} <= set(types) else \
+            ["Y"] if "Y" in types else []
+        H, W = texels.shape[:2]
+        if not color or len(color) != texels.shape[2] or layout.sizes[0] != (W, H):
+            return None
+        say = warn or (lambda message: None)
+        ours = level_sizes(W, H)
+        if layout.sizes != ours:
+            mode = "ROUND_UP" if layout.rounding == ROUND_UP else "ROUND_DOWN"
+            say(f"{name}: '{path}' has mip levels {layout.sizes[:4]}... ({mode}), not the "
+                f"sizes ellipse_bitmap uses ({ours[:4]}..., halving rounded up); its levels "
+                "are ignored and the pyramid is built from level 0 (write the file with "
+                "`mi-ellipse maketx` to load it ready-made)")
+            return None
+        half = all(types[c] == 1 for c in color)
+        if fmt == "uint8" or (fmt == "float16" and not half):
+            say(f"{name}: parameter 'format' = \"{fmt}\" rounds the texels of '{path}'; the "
+                "pyramid is built from them instead of taken from the file's levels")
+            return None
+        data = head + f.read()
+    layout = read_layout(data, str(path))
+    return [texels] + _decode_levels(layout, str(path), first=1)[1:]

@@ -148,6 +148,17 @@ def level_sizes(width: int, height: int):
     return sizes
 
 
+def check_levels(levels, width: int, height: int, channels: int, who: str) -> None:
+    """Raise ValueError (message starting with ``who``) unless ``levels``
+    ((h, w, C) arrays, level 0 first) have the sizes :func:`level_sizes` and
+    ``channels`` channels each."""
+    expected = level_sizes(width, height)
+    got = [(lv.shape[1], lv.shape[0]) for lv in levels]
+    if got != expected or any(lv.shape[2] != channels for lv in levels):
+        raise ValueError(f"{who}: levels must have sizes {expected} and {channels} "
+                         f"channel(s), got {got}")
+
+
 @functools.lru_cache(maxsize=128)
 def _box_taps(n_fine: int, n_coarse: int):
     """The fractional box filter from ``n_fine`` to ``n_coarse`` texels as
@@ -284,10 +295,7 @@ class Pyramid:
             return
         if levels is None:
             levels = build_levels(texels)
-        got = [(lv.shape[1], lv.shape[0]) for lv in levels]
-        if got != self.sizes or any(lv.shape[2] != self.source_channels for lv in levels):
-            raise ValueError(f"Pyramid: levels must have sizes {self.sizes} and "
-                             f"{self.source_channels} channels, got {got}")
+        check_levels(levels, self.width, self.height, self.source_channels, "Pyramid")
         self._levels = [np.asarray(lv, dtype=np.float32) for lv in levels]
         flat = np.zeros((self._counts.sum(), self.channels), dtype=np.float32)
         for lv, off in zip(self._levels, self.offsets):
