@@ -56,6 +56,11 @@ def blur_row(sigma):
     return (sigma * (1.0 / BLUR_MAX)) ** 0.5 * (BLUR_ROWS - 1)
 #: Relative RMS error of the splat identity (sum_j f(s_j) k(y - s_j) against
 #: C f(y), over y) that is good enough: the shortest kernel under it is used.
+#: Measured on plane.xml, gaussian film, 1 spp (against the 4096-spp
+#: reference): 1e-2 chooses a support of 2.5 px (RMSE 0.0094), 2e-2 one of 2 px
+#: (RMSE 0.0101, 7% more, 36% fewer texels a lookup) which leaves an affine
+#: render 3e-3 off the film's closed form (tests/test_film_renders.py asks
+#: 2e-3): accuracy first.
 IDENTITY_TOLERANCE = 1e-2
 #: Longest kernel support (half-width in strata) tried: it bounds the loop.
 MAX_SUPPORT = 3.0
