@@ -158,25 +158,30 @@ def timed(scene, integrators, spp, runs):
     return {k: (statistics.median(v), min(v), max(v)) for k, v in times.items()}
 
 
+def accumulate(render_pass, spp, chunk=256, seed=1000):
+    """Mean of ``spp`` samples per pixel rendered in passes of at most
+    ``chunk`` (bounded memory): ``render_pass(n, seed)`` gives an n-spp
+    image, the passes take seeds ``seed``, ``seed + 1``, ... and are weighted
+    by their n. (The converged references of the benchmarks.)"""
+    acc, done = 0.0, 0
+    while done < spp:
+        n = min(chunk, spp - done)
+        acc = acc + np.array(render_pass(n, seed), np.float64) * n
+        done, seed = done + n, seed + 1
+    return acc / spp
+
+
 def converged(scene, integrator, spp, chunk=256, seed=1000):
-    """Average of renders of ``chunk`` spp (bounded memory)."""
-    n = max(1, spp // chunk)
-    acc = None
-    for k in range(n):
-        img = np.array(render(scene, integrator, min(spp, chunk), seed=seed + k), np.float64)
-        acc = img if acc is None else acc + img
-    return acc / n
+    """``integrator``'s image of ``scene`` at ``spp`` (:func:`accumulate`)."""
+    return accumulate(lambda n, s: render(scene, integrator, n, seed=s), spp, chunk, seed)
 
 
 def mirror_mask(scene):
     """Pixels whose camera ray (pixel centre) hits a shape without emitter."""
-    mi = _mi()
+    from .bench_filter import primary_hits
     film = scene.sensors()[0].film()
     W, H = film.crop_size()
-    j, i = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
-    pos = mi.Point2f(mi.Float(((i + 0.5) / W).ravel()), mi.Float(((j + 0.5) / H).ravel()))
-    ray, _ = scene.sensors()[0].sample_ray(0.0, 0.0, pos, mi.Point2f(0.5))
-    si = scene.ray_intersect(ray)
+    si = primary_hits(scene)
     return np.array(si.is_valid() & (si.shape.emitter() == None)).reshape(H, W)  # noqa: E711
 
 

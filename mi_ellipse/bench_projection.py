@@ -38,13 +38,9 @@ def _render(sf, params, spp, seed=0):
 
 def _reference(sf, params, spp):
     """Jittered bilinear supersampling, accumulated in passes of <= 256 spp."""
+    from .bench_integrator import accumulate
     p = dict(params, filter_type="bilinear")
-    acc, done, seed = 0.0, 0, 1000
-    while done < spp:
-        n = min(256, spp - done)
-        acc = acc + _render(sf, p, n, seed) * n
-        done, seed = done + n, seed + 1
-    return acc / spp
+    return accumulate(lambda n, seed: _render(sf, p, n, seed), spp)
 
 
 def _lookup_cost(sf, params, lanes, runs):
