@@ -1,23 +1,27 @@
-"""Recover a checkerboard texture from renders of the horizon plane (issue 8).
+"""Recover the checkerboard of ``scenes/plane.xml`` from renders, through
+``mi.render`` and ``mi.ad.Adam`` (issues 8 and 14).
 
-The scene is ``scenes/plane.xml``'s at a smaller scale: an emissive plane
-(radiance = the texture) seen from 1 unit above, running to the horizon. The
-target is a converged render of the true checkerboard (box pixels, jittered
-supersampling, bilinear lookups: the mean radiance over each pixel). Starting
-from grey, ``mi.ad.Adam`` fits the texture to it from 1-spp renders, once
-with ``bilinear`` lookups (what Mitsuba's ``bitmap`` differentiates) and once
-with ``ewa`` (the footprint-filtered lookup of ``ellipse_bitmap``).
+The scene is ``scenes/plane.xml`` as it is (an emissive plane to the horizon,
+``ellipse_path``, box pixels), at a smaller film. The target is its converged
+image: the true texture looked up ``bilinear`` at 64 jittered samples per
+pixel (the mean radiance over each pixel, what supersampling converges to).
+Starting from grey, ``mi.ad.Adam`` fits the texels (``data`` of the
+``ellipse_bitmap``) to it from 1-spp renders, once with ``filter_type=ewa``
+(the footprint-filtered lookup, samples at pixel centres) and once with
+``bilinear`` (Mitsuba's lookup: without footprints ``ellipse_path`` renders
+jittered samples, as ``path``). The loop is the few lines a user writes:
+``mi.traverse``, ``mi.ad.Adam``, ``mi.render(scene, params, seed=it)``,
+``dr.backward``, ``opt.step()``, ``params.update(opt)``.
 
-``ellipse_path`` renders with gradients suspended, so this script renders
-itself, differentiably, in a few lines: camera rays with one-pixel
-differentials (``sensor.sample_ray_differential``), ``scene.ray_intersect``,
-``si.compute_uv_partials`` and the texture's ``eval`` (the plane is seen
-directly, so a pixel's value is the texture's radiance at the hit).
+Both are compared at equal iterations and at equal time (the texture RMSE
+against the truth when the slower method has used its time budget).
+``--jitter`` renders EWA's samples at jittered positions instead (no film
+kernel, a Gaussian footprint): the measurement behind the docstring's note
+on why the pixel-centre EWA texture error rises again after its minimum.
 
-Run (8-15 s on 2 cores, most of it kernel compilation; figure and numbers in
-examples/out/):
+Run (about a minute on 2 cores; figure and numbers in examples/out/):
 
-    .venv/bin/python examples/optimize_texture.py [--iterations 150] [--res 128]
+    .venv/bin/python examples/optimize_texture.py [--iterations 150] [--res 128] [--lr 0.02]
 """
 from __future__ import annotations
 
@@ -32,82 +36,63 @@ import numpy as np
 
 mi.set_variant("llvm_ad_rgb")
 
-import mi_ellipse  # noqa: E402  (registers ellipse_bitmap for the variant)
-from mi_ellipse.textures import checker  # noqa: E402
+import mi_ellipse  # noqa: E402  (registers ellipse_bitmap and ellipse_path)
+from mi_ellipse.scenes import repo_scene  # noqa: E402
+from mi_ellipse.textures import ensure_scene_textures  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out"
+SCENE = repo_scene("plane.xml")
 
 
-def load_scene(res: int):
-    """Camera and plane of scenes/plane.xml (texel 0.02 units here, about
-    1.3 texels per pixel in the nearest rows at 128 pixels wide)."""
-    return mi.load_dict({
-        "type": "scene",
-        "sensor": {
-            "type": "perspective", "fov": 45, "fov_axis": "x",
-            "to_world": mi.ScalarTransform4f().look_at(origin=[0, 1, 0], target=[0, -0.15, -5],
-                                                       up=[0, 1, 0]),
-            "film": {"type": "hdrfilm", "width": res, "height": res * 3 // 4,
-                     "rfilter": {"type": "box"}},
-        },
-        "plane": {"type": "rectangle",
-                  "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(1000)},
-    })
+def load(filter_type: str, res: int, **kw):
+    """scenes/plane.xml at ``res`` x 3/4 ``res`` with ``filter_type``."""
+    ensure_scene_textures(SCENE)
+    return mi.load_file(str(SCENE), filter_type=filter_type, res=str(res),
+                        res_y=str(res * 3 // 4), **{k: str(v) for k, v in kw.items()})
 
 
-def make_texture(data: np.ndarray, filter_type: str, repeats: float, **kw):
-    return mi.load_dict({
-        "type": "ellipse_bitmap", "data": mi.TensorXf(data), "filter_type": filter_type,
-        "to_uv": mi.ScalarTransform4f().scale([repeats, repeats, 1]), **kw,
-    })
+def texel_key(params) -> str:
+    return next(k for k in params.keys() if k.endswith("radiance.data"))
 
 
-def render(scene, texture, spp: int, seed: int):
-    """Box-pixel render of the emissive plane: the mean of ``spp`` jittered
-    samples per pixel, each the texture's value at the hit (0 beyond the
-    plane). Differentiable w.r.t. the texture's ``data``."""
-    sensor = scene.sensors()[0]
-    w, h = sensor.film().size()
-    idx = dr.arange(mi.UInt32, w * h * spp)
-    pixel = idx // spp
-    sampler = mi.PCG32(size=w * h * spp, initstate=idx + dr.opaque(mi.UInt32, seed * w * h * spp))
-    x = mi.Float(pixel % w) + sampler.next_float32()
-    y = mi.Float(pixel // w) + sampler.next_float32()
-    ray, _ = sensor.sample_ray_differential(
-        time=0.0, sample1=0.5, sample2=mi.Point2f(x / w, y / h), sample3=mi.Point2f(0.5))
-    si = scene.ray_intersect(ray)
-    si.compute_uv_partials(ray)   # one-pixel differentials -> duv_dx, duv_dy
-    value = dr.select(si.is_valid(), texture.eval(si), mi.Color3f(0.0))
-    if spp > 1:
-        value = mi.Color3f([dr.block_sum(c, spp) / spp for c in (value.x, value.y, value.z)])
-    return value
-
-
-def to_image(value, res):
-    h = res * 3 // 4
-    return np.stack([np.array(c).reshape(h, res) for c in (value.x, value.y, value.z)], -1)
-
-
-def optimise(scene, truth, reference, filter_type, iterations, lr, repeats, **kw):
-    """Adam on the texels, the Mitsuba tutorials' loop. Returns the texture,
-    the texture RMSE per iteration and the median time per iteration."""
-    texture = make_texture(np.full(truth.shape, 0.5, np.float32), filter_type, repeats, **kw)
-    params = mi.traverse(texture)
+def optimise(scene, truth, target, iterations, lr):
+    """Adam on the texels. Returns the texture, the texture RMSE against
+    ``truth`` and the image loss per iteration, and the time per iteration."""
+    params = mi.traverse(scene)
+    key = texel_key(params)
     opt = mi.ad.Adam(lr=lr)
-    opt["data"] = params["data"]
+    opt[key] = mi.TensorXf(np.full(truth.shape, 0.5, np.float32))
     params.update(opt)
-    errors, times = [], []
+    errors, losses, times = [], [], []
     for it in range(iterations):
         t0 = time.perf_counter()
-        image = render(scene, texture, spp=1, seed=1000 + it)
-        loss = dr.mean(dr.square(image - reference), axis=None)
+        image = mi.render(scene, params, spp=1, seed=it)
+        loss = dr.mean(dr.square(image - target), axis=None)
         dr.backward(loss)
         opt.step()
-        opt["data"] = dr.clip(opt["data"], 0.0, 1.0)
+        opt[key] = dr.clip(opt[key], 0.0, 1.0)
         params.update(opt)
+        dr.eval(params[key])
         times.append(time.perf_counter() - t0)
-        errors.append(float(np.sqrt(np.mean((params["data"].numpy() - truth) ** 2))))
-    return params["data"].numpy().copy(), errors, float(np.median(times[1:]))
+        losses.append(float(loss.array[0]))
+        errors.append(float(np.sqrt(np.mean((params[key].numpy() - truth) ** 2))))
+    return params[key].numpy().copy(), errors, losses, times
+
+
+def image_loss(scene, texels, target, seeds=(501, 502, 503, 504)):
+    """Mean 1-spp image loss of ``scene`` with ``texels``."""
+    params = mi.traverse(scene)
+    params[texel_key(params)] = mi.TensorXf(texels)
+    params.update()
+    with dr.suspend_grad():
+        return float(np.mean([dr.mean(dr.square(mi.render(scene, spp=1, seed=s) - target),
+                                      axis=None).array[0] for s in seeds]))
+
+
+def at_time(errors, times, budget):
+    """Texture RMSE after the last iteration finished within ``budget`` s."""
+    done = np.cumsum(times) <= budget
+    return errors[int(np.nonzero(done)[0][-1])] if done.any() else errors[0]
 
 
 def main(argv=None):
@@ -116,70 +101,91 @@ def main(argv=None):
     ap.add_argument("--res", type=int, default=128, help="film width (height 3/4 of it)")
     ap.add_argument("--lr", type=float, default=0.02)
     ap.add_argument("--reference-spp", type=int, default=64)
-    ap.add_argument("--radius", type=float, default=None,
-                    help="EWA footprint radius in pixels (default: ellipse_bitmap's)")
+    ap.add_argument("--jitter", action="store_true",
+                    help="EWA at jittered sample positions (no film kernel)")
+    ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
     mi_ellipse.register()
-    OUT.mkdir(parents=True, exist_ok=True)
+    args.out.mkdir(parents=True, exist_ok=True)
 
-    size, texel = 64, 0.02
-    truth = (checker(size, 8).astype(np.float32) / 255.0)
-    repeats = 2000.0 / (size * texel)
-    scene = load_scene(args.res)
     with dr.suspend_grad():
         # Converged target: jittered box-pixel supersampling of the truth.
-        reference = render(scene, make_texture(truth, "bilinear", repeats),
-                           spp=args.reference_spp, seed=7)
-        dr.eval(reference)
+        reference_scene = load("bilinear", args.res)
+        truth = mi.traverse(reference_scene)[texel_key(mi.traverse(reference_scene))].numpy().copy()
+        target = mi.render(reference_scene, spp=args.reference_spp, seed=10_000)
+        dr.eval(target)
+        del reference_scene
 
     results = {}
-    for ft in ("bilinear", "ewa"):
-        kw = dict(radius=args.radius) if (ft == "ewa" and args.radius) else {}
-        data, errors, dt = optimise(scene, truth, reference, ft, args.iterations, args.lr,
-                                    repeats, **kw)
-        with dr.suspend_grad():
-            # What matters in the end: the recovered texture rendered the way
-            # the target was (converged), against the target.
-            again = render(scene, make_texture(data, "bilinear", repeats),
-                           spp=args.reference_spp, seed=7)
-            image_rmse = float(np.sqrt(dr.mean(dr.square(again - reference), axis=None)[0]))
+    for ft in ("ewa", "bilinear"):
+        scene = load(ft, args.res)
+        if ft == "ewa" and args.jitter:
+            scene = mi.load_dict({"type": "scene", "integrator": {
+                "type": "ellipse_path", "max_depth": 1, "jitter": True}, **_children(scene)})
+        data, errors, losses, times = optimise(scene, truth, target, args.iterations, args.lr)
         best = int(np.argmin(errors))
-        results[ft] = dict(texture=data, errors=errors, seconds_per_iteration=dt,
-                           image_rmse=image_rmse, best=(best, errors[best]))
-        print(f"{ft:9s} texture RMSE after {args.iterations} iterations: {errors[-1]:.4f} "
-              f"(start {errors[0]:.4f}, lowest {errors[best]:.4f} at {best + 1}); "
-              f"re-rendered image RMSE {image_rmse:.4f}; {dt * 1e3:.0f} ms per iteration")
+        # Is the truth the minimum of this model's loss? (Its loss against
+        # the loss the fit reached; 4 seeds.)
+        loss_truth, loss_fit = (image_loss(scene, t, target) for t in (truth, data))
+        results[ft] = dict(texture=data, errors=errors, losses=losses, times=times,
+                           seconds_per_iteration=float(np.median(times[1:])),
+                           best=(best, errors[best]), loss_truth=loss_truth, loss_fit=loss_fit)
+        print(f"{ft:9s} texture RMSE after {args.iterations} iterations {errors[-1]:.4f} "
+              f"(lowest {errors[best]:.4f} at {best + 1}); image loss {losses[0]:.2e} -> "
+              f"{losses[-1]:.2e}; the truth's loss {loss_truth:.2e}, the fit's {loss_fit:.2e}; "
+              f"{np.median(times[1:]) * 1e3:.0f} ms per iteration", flush=True)
+        del scene
 
+    budget = min(sum(r["times"]) for r in results.values())
     summary = {ft: dict(texture_rmse=r["errors"][-1], lowest_texture_rmse=r["best"][1],
-                        lowest_at=r["best"][0] + 1, image_rmse=r["image_rmse"],
+                        lowest_at=r["best"][0] + 1, final_image_loss=r["losses"][-1],
+                        texture_rmse_at_equal_time=at_time(r["errors"], r["times"], budget),
+                        image_loss_of_truth=r["loss_truth"], image_loss_of_fit=r["loss_fit"],
                         seconds_per_iteration=r["seconds_per_iteration"])
                for ft, r in results.items()}
-    summary.update(iterations=args.iterations, res=args.res, lr=args.lr,
-                   reference_spp=args.reference_spp, radius=args.radius)
-    (OUT / "optimize_texture.json").write_text(json.dumps(summary, indent=2))
-    figure(results, truth, to_image(reference, args.res), OUT / "optimize_texture.png")
-    print(f"wrote {OUT / 'optimize_texture.png'} and {OUT / 'optimize_texture.json'}")
+    summary.update(iterations=args.iterations, res=args.res, lr=args.lr, jitter=args.jitter,
+                   reference_spp=args.reference_spp, equal_time_budget_s=budget)
+    for ft, s in summary.items():
+        if isinstance(s, dict):
+            print(f"{ft:9s} texture RMSE at equal time ({budget:.1f} s): "
+                  f"{s['texture_rmse_at_equal_time']:.4f}")
+    name = "optimize_texture_jitter" if args.jitter else "optimize_texture"
+    (args.out / f"{name}.json").write_text(json.dumps(summary, indent=2))
+    figure(results, truth, np.array(target), args.out / f"{name}.png")
+    print(f"wrote {args.out / (name + '.png')} and {args.out / (name + '.json')}")
 
 
-def figure(results, truth, reference, path):
+def _children(scene):
+    """The sensor and shapes of a loaded scene, for a dict with another
+    integrator."""
+    out = {"sensor": scene.sensors()[0]}
+    out.update({f"shape{i}": s for i, s in enumerate(scene.shapes())})
+    return out
+
+
+def figure(results, truth, target, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 5, figsize=(17, 3.6))
-    panels = [("target render (converged)", reference), ("true texture", truth)]
-    panels += [(f"recovered, {ft} 1 spp\nRMSE {r['errors'][-1]:.3f}", r["texture"])
+    fig, axes = plt.subplots(1, 6, figsize=(21, 3.6))
+    crop = (slice(0, 64), slice(0, 64))   # a corner of the 256^2 texture
+    panels = [("target render (converged)", target), ("true texture (corner)", truth[crop])]
+    panels += [(f"recovered, {ft} 1 spp\nRMSE {r['errors'][-1]:.3f}", r["texture"][crop])
                for ft, r in results.items()]
     for ax, (label, img) in zip(axes, panels):
         ax.imshow(np.clip(img, 0, 1) ** (1 / 2.2), interpolation="nearest")
         ax.set_title(label, fontsize=9)
         ax.axis("off")
-    ax = axes[-1]
     for ft, r in results.items():
-        ax.plot(r["errors"], label=f"{ft} ({r['seconds_per_iteration'] * 1e3:.0f} ms/it)")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("texture RMSE")
-    ax.legend(fontsize=8)
+        axes[4].semilogy(r["losses"], label=ft)
+        axes[5].plot(r["errors"], label=f"{ft} ({r['seconds_per_iteration'] * 1e3:.0f} ms/it)")
+    axes[4].set_xlabel("iteration")
+    axes[4].set_ylabel("image loss (MSE)")
+    axes[5].set_xlabel("iteration")
+    axes[5].set_ylabel("texture RMSE against the truth")
+    for ax in axes[4:]:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
