@@ -136,19 +136,22 @@ def _define_class():
              (Default: identity)
          * - kernel
            - |string|
-           - ``ewa``'s screen-space kernel. ``film`` (default): the kernel the
-             integrator reports for its film and strata
-             (:mod:`mi_ellipse.film_kernel`; ``ellipse_path`` does), so that
-             the film's own accumulation converges to the film's reference:
-             the stratum's box for a ``box`` film, a cardinal-like kernel for
-             Mitsuba's default ``gaussian``; any rfilter through its ``eval``.
-             Where none is reported (footprints set by hand, jittered
-             samples), the Gaussian below. ``gaussian``: mental ray's circle of
-             ``radius`` pixels with ``alpha``, the seed's filter. Measured
-             (``scripts/film_bench.py``, plane, 1 spp, each film against its
-             own 2048-spp reference): box film 0.0147 (film) vs 0.0265
-             (gaussian), gaussian film 0.0096 vs (see docs/film_bench_run.txt).
-             (Default: ``film``)
+           - ``ewa``'s screen-space kernel. ``film``: the kernel the
+             integrator reports for its film and sample strata
+             (:mod:`mi_ellipse.film_kernel`; ``ellipse_path`` does), with
+             which the film's own accumulation converges to the film's
+             reference: the stratum's box for a ``box`` film, a cardinal-like
+             kernel (negative lobes of ~9% of its mass) for Mitsuba's default
+             ``gaussian``, any rfilter through its ``eval``. Where none is
+             reported (footprints set by hand, ``jitter=true``, Mitsuba's own
+             render loop) it is ``gaussian``: mental ray's circle of
+             ``radius`` pixels with ``alpha``, the seed's filter. ``radius``
+             and ``alpha`` shape only the Gaussian. Measured
+             (``mi-ellipse bench --quick``, plane, 1 spp, each film against
+             its own 4096-spp reference): box film RMSE 0.0137 (film kernel)
+             vs 0.0260 (gaussian), gaussian film 0.0094 vs 0.0233; bilinear
+             + ``path`` needs more than 256 spp for the first, 114 and 44
+             for the second. (Default: ``film``)
          * - radius
            - |float|
            - Radius in pixels of the circle around the sampling location that
@@ -196,6 +199,20 @@ def _define_class():
         The work per lookup is bounded: at most about
         pi (2 m + sqrt(rec) + 1) (2 e m + sqrt(rec) + 1) texels per level for
         ``max_minor_texels`` m and ``max_eccentricity`` e, two levels blended.
+
+        With ``kernel=film`` a texel's weight is ``kx(s_x) ky(s_y)``, ``s``
+        its offset from the sample in screen space (strata; the clamped
+        Jacobian's inverse), each axis's kernel blurred by the texel's own
+        reconstruction seen along that axis (the tent of the bilinear
+        interpolant at level 0, the texel's box on coarser levels, which
+        already average their area): a box kernel's edge is integrated over
+        the texel, not point-sampled. The support, a parallelogram of
+        half-widths Rx, Ry (the kernel's, plus that blur; Rx = 2.5 + 0.4 for
+        the gaussian film at 1 spp, 0.5 + 0.4 for a box) is visited by spans
+        as above; the eccentricity clamp is relative to the strata's aspect.
+        Per level at most about 16 Rx Ry a e m^2 + 4 (Rx + Ry) e m + 1
+        texels (a = nx / ny of the strata): the level's minor singular value
+        is below 2 m texels per stratum, the major one below 2 e a m.
 
         Degenerate cases, on purpose: footprints whose major radius is below
         one texel are magnified, a bilinear lookup at level 0. A Jacobian with
