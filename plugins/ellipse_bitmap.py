@@ -210,7 +210,7 @@ def _define_class():
         half-widths Rx, Ry (the kernel's, plus that blur; Rx = 2.5 + 0.4 for
         the gaussian film at 1 spp, 0.5 + 0.4 for a box) is visited by spans
         as above; the eccentricity clamp is relative to the strata's aspect.
-        Per level at most about 16 Rx Ry a e m^2 + 4 (Rx + Ry) e m + 1
+        Per level at most about 16 Rx Ry a e m^2 + 4 (Rx + Ry) a e m + 1
         texels (a = nx / ny of the strata): the level's minor singular value
         is below 2 m texels per stratum, the major one below 2 e a m.
 
