@@ -407,6 +407,7 @@ def _define_class():
             # the cached textures' buffers) made it trace the body twice.
             self._held = _Held(
                 axis=None,  # camera axis of the sensor being rendered
+                attached=False,  # a replayed contribution was in the AD graph
                 gate={})    # scene id -> (its shapes, footprint textures)
 
         # ------------------------------------------------------------ set-up
@@ -688,8 +689,18 @@ def _define_class():
                     if mode == dr.ADMode.Backward:
                         δL = self._adjoint_radiance(film, spp, splat, weight, ray.wavelengths,
                                                     grad_in)
+                    self._held.attached = False
                     δ, valid, _, _ = self._sample(scene, sampler, ray, mi.Bool(True), mode=mode,
                                                   δL=δL, state_in=state, **kw)
+                    if not self._held.attached:
+                        # A silent zero gradient otherwise (prb raises too).
+                        raise RuntimeError(
+                            "ellipse_path: the path contribution does not depend on any "
+                            "parameter being differentiated: enable gradients "
+                            "(dr.enable_grad) on a parameter this integrator differentiates "
+                            "(texels of ellipse_bitmap / bitmap, BSDF and emitter values; not "
+                            "the values of delta BSDFs, which are sampled detached as in "
+                            "Mitsuba's prb), then params.update()")
                     if mode == dr.ADMode.Backward:
                         dr.eval()   # the kernels with the gradients' side effects
                         return None
@@ -856,20 +867,16 @@ def _define_class():
         def _propagate(self, mode, δL, Lo):
             """Path replay: push the adjoint radiance ``δL`` into the scene
             parameters behind ``Lo`` (reverse mode), or return the tangent of
-            ``Lo`` (forward mode). An ``Lo`` outside the AD graph while
-            parameters are differentiated is an error, as in Mitsuba's
-            ``prb``: it would be a silent zero gradient."""
-            if dr.flag(dr.JitFlag.VCallRecord) and not dr.grad_enabled(Lo):
-                raise RuntimeError(
-                    "ellipse_path: the path contribution does not depend on any parameter "
-                    "being differentiated: enable gradients (dr.enable_grad) on a parameter "
-                    "this integrator differentiates (texels of ellipse_bitmap / bitmap, "
-                    "BSDF and emitter values; not the values of delta BSDFs, which are "
-                    "sampled detached as in Mitsuba's prb), then params.update()")
+            ``Lo`` (forward mode). Notes whether ``Lo`` was in the AD graph
+            (see :meth:`_render_ad`)."""
+            self._held.attached = self._held.attached or dr.grad_enabled(Lo)
+            # (A vertex may legitimately depend on no parameter, e.g. one loop
+            # iteration in evaluated mode: the check is over the whole path.)
+            flags = dr.ADFlag.Default | dr.ADFlag.AllowNoGrad
             if mode == dr.ADMode.Backward:
-                dr.backward_from(δL * Lo)
+                dr.backward_from(δL * Lo, flags=flags)
                 return None
-            return dr.forward_to(Lo)
+            return dr.forward_to(Lo, flags=flags)
 
         @dr.syntax
         def _sample_loop(self, scene, sampler, ray_, active, differentials, diff_scale,

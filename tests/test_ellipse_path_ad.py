@@ -102,8 +102,17 @@ def _reverse(scene, key, weights, spp):
     image = mi.render(scene, params, spp=spp, seed=SEED, seed_grad=SEED_GRAD)
     dr.backward(_loss(image, weights))
     grad = np.array(dr.grad(params[key])).copy()
-    dr.disable_grad(params[key])
+    _untrack(params, key)
     return params, grad
+
+
+def _untrack(params, key):
+    """Stop tracking ``key`` and rebuild what derives from it (a pyramid
+    left tracked would attach every later scene's emitter calls: Mitsuba
+    dispatches over all loaded emitters)."""
+    dr.disable_grad(params[key])
+    params.set_dirty(key)
+    params.update()
 
 
 def _finite_difference(scene, params, key, index, weights, spp, eps=1e-2):
@@ -172,10 +181,14 @@ def test02_primal_with_attached_parameters_and_aovs(variant_llvm_ad_rgb):
     attached = mi.render(scene, params, spp=4, seed=SEED)
     assert dr.grad_enabled(attached)
     assert plain.shape[-1] == 3 + 4
-    assert np.abs(np.array(attached) - plain).max() <= 1e-6
     replayed = scene.integrator()._render_ad(scene, 0, SEED, 4, dr.ADMode.Primal,
                                              primal_image=True)
-    assert np.abs(np.array(replayed) - plain).max() <= 1e-6
+    for image in (np.array(attached), np.array(replayed)):
+        assert np.abs(image[..., :3] - plain[..., :3]).max() <= 1e-6
+        # (The texel-count AOV reaches ~13: the gaussian film's atomic
+        # accumulation order moves its last bits.)
+        np.testing.assert_allclose(image[..., 3:], plain[..., 3:], rtol=1e-5, atol=1e-6)
+    _untrack(params, "plane.emitter.radiance.data")
 
 
 # --------------------------------------------------------------- gradients
@@ -217,6 +230,7 @@ def test06_forward_equals_reverse(variant_llvm_ad_rgb, make):
     dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
     image = mi.render(scene, params, spp=1, seed=SEED, seed_grad=SEED_GRAD)
     forward = float(np.sum(np.array(dr.forward_to(image)) * np.array(weights)))
+    _untrack(params, key)
     reverse = float(np.sum(grad * tangent))
     assert abs(reverse) > 1.0
     assert forward == pytest.approx(reverse, rel=1e-4)
@@ -232,14 +246,8 @@ def test07_not_differentiable_is_an_error(variant_llvm_ad_rgb):
     dr.enable_grad(params[key])
     params.update()
     image = mi.render(scene, params, spp=1, seed=SEED)
-    with pytest.raises(RuntimeError) as info:
+    with pytest.raises(RuntimeError, match="does not depend on any parameter being"):
         dr.backward(dr.sum(image, axis=None))
-    # (Raised while tracing the path loop: Dr.Jit re-raises it from the loop.)
-    chain, e = [], info.value
-    while e is not None:
-        chain.append(str(e))
-        e = e.__cause__ or e.__context__
-    assert any("does not depend on any parameter being differentiated" in m for m in chain), chain
 
 
 def test08_variant_without_ad_is_an_error(variant_scalar_rgb):
