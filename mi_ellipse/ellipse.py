@@ -53,9 +53,13 @@ def ellipse_axes(a: mi.Vector2f, b: mi.Vector2f) -> Ellipse:
     not_nan = logical_not(nan)
     huge = not_nan & dr.isinf(scale)
     valid = not_nan & logical_not(huge) & (scale > 0)
-    # Scale to max-entry 1; invalid lanes get a harmless unit circle.
-    inv = dr.select(valid, dr.rcp(dr.select(valid, scale, 1.0)), 0.0)
-    m00, m01, m10, m11 = (dr.select(valid, m * inv, d)
+    # Scale to max-entry 1; invalid lanes get a harmless unit circle. A
+    # division, not a multiply by 1/scale: that reciprocal is a denormal for
+    # scale > 2^126 (flushed to 0 where Dr.Jit's worker threads run, which
+    # made the ellipse of 3e38 entries a point) and overflows to inf for
+    # denormal scales (kept where small arrays run on the calling thread).
+    div = dr.select(valid, scale, 1.0)
+    m00, m01, m10, m11 = (dr.select(valid, m / div, d)
                           for m, d in ((m00, 1.0), (m01, 0.0), (m10, 0.0), (m11, 1.0)))
 
     # S = M M^T = [[p, q], [q, s]]
@@ -85,7 +89,14 @@ def ellipse_axes(a: mi.Vector2f, b: mi.Vector2f) -> Ellipse:
     near_x = c2 >= 0                                    # |phi| <= 45 degrees
     cos = dr.select(near_x, larger, dr.abs(smaller))
     sin = dr.select(near_x, smaller, dr.select(q < 0, -larger, larger))
-    return Ellipse(major * scale, minor * scale, cos, sin, valid, huge)
+
+    # Undo the scaling. Finite entries near FLT_MAX can give a major axis
+    # beyond it (up to 2x the largest entry): such an ellipse covers every
+    # texture as an infinite one does, and is that case (an inf major kept
+    # as valid made anisotropic's tap count inf / inf = NaN).
+    major, minor = major * scale, minor * scale
+    overflow = valid & dr.isinf(major)
+    return Ellipse(major, minor, cos, sin, valid & logical_not(overflow), huge | overflow)
 
 
 def footprint(duv_dx, duv_dy, to_uv, width: float, height: float, radius) -> Ellipse:
@@ -94,17 +105,26 @@ def footprint(duv_dx, duv_dy, to_uv, width: float, height: float, radius) -> Ell
     pixel step), then by ``to_uv``'s linear part.
 
     Whether it is undefined (NaN) or infinite is decided on the raw partials:
-    ``to_uv``'s product can turn an infinite one into NaN (0 * inf)."""
+    ``to_uv``'s product can turn an infinite one into NaN (0 * inf), and
+    finite ones near FLT_MAX into inf or NaN (inf - inf) by overflow, which
+    is the infinite case too."""
     dx = to_uv @ mi.Vector2f(duv_dx)
     dy = to_uv @ mi.Vector2f(duv_dy)
-    e = ellipse_axes(mi.Vector2f(dx.x * width * radius, dx.y * height * radius),
-                     mi.Vector2f(dy.x * width * radius, dy.y * height * radius))
-    parts = (duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
-    part_nan = dr.isnan(parts[0]) | dr.isnan(parts[1]) | dr.isnan(parts[2]) | dr.isnan(parts[3])
-    part_inf = logical_not(part_nan) & (dr.isinf(parts[0]) | dr.isinf(parts[1]) |
-                                        dr.isinf(parts[2]) | dr.isinf(parts[3]))
-    return Ellipse(e.major, e.minor, e.cos, e.sin, e.valid & logical_not(part_inf),
-                   e.huge | part_inf)
+    a = mi.Vector2f(dx.x * width * radius, dx.y * height * radius)
+    b = mi.Vector2f(dy.x * width * radius, dy.y * height * radius)
+    e = ellipse_axes(a, b)
+    part_nan = _any_nan(duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
+    part_inf = logical_not(part_nan) & (dr.isinf(duv_dx.x) | dr.isinf(duv_dx.y) |
+                                        dr.isinf(duv_dy.x) | dr.isinf(duv_dy.y))
+    huge = part_inf | (logical_not(part_nan) & (e.huge | _any_nan(a.x, a.y, b.x, b.y)))
+    return Ellipse(e.major, e.minor, e.cos, e.sin, e.valid & logical_not(huge), huge)
+
+
+def _any_nan(*values):
+    out = dr.isnan(values[0])
+    for v in values[1:]:
+        out = out | dr.isnan(v)
+    return out
 
 
 def known_zero(*vectors) -> bool:
