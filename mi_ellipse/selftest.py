@@ -5,20 +5,24 @@ test framework, so any installation can check itself::
 
     python -m mi_ellipse.selftest [--lookups N] [--seed S] [--variant V] [--json]
 
-It evaluates every filter type on adversarial textures (1x1, 1x7, 7x1, 3x5,
-4097x3, negative/HDR, constant, one 1e6 texel in a dark field) at adversarial
-lookups (Jacobian entries 0, +-denormal, +-1e-30, +-1e30, +-inf, NaN, rank-1,
-one column zero, eccentricity up to 1e6, rotated thin ellipses, ellipses far
-larger than the texture; uv at +-1e7, NaN/inf, on texel edges and wrap seams)
-and checks what the class docstring promises:
+It evaluates every filter type, and ``ewa`` with film kernels
+(``kernel=film``, :data:`FILM_FILTERS`), on adversarial textures (1x1, 1x7,
+7x1, 3x5, 4097x3, negative/HDR, constant, one 1e6 texel in a dark field) at
+adversarial lookups (Jacobian entries 0, +-denormal, +-1e-30, +-1e30, finite
+ones near FLT_MAX mixed with tiny ones, +-inf, NaN, rank-1, one column zero,
+eccentricity up to 1e6, rotated thin ellipses, ellipses far larger than the
+texture; uv at +-1e7, NaN/inf, on texel edges and wrap seams) and checks what
+the class docstring promises:
 
 * every value finite and inside the per-channel [min, max] of the texels (all
-  five filters are convex combinations of texels);
+  five filters are convex combinations of texels; a film kernel with negative
+  lobes may leave it by its negative mass, :func:`film_overshoot`);
 * a constant texture gives exactly its value;
 * the loop visits at most the documented number of texels
-  (:func:`documented_bound`);
+  (:func:`documented_bound`; film kernels :func:`film_loop_bound`);
 * the degenerate branches: NaN or all-zero Jacobian -> the bilinear lookup,
-  infinite Jacobian -> the texture's mean, NaN/inf uv -> the mean.
+  infinite Jacobian, or finite entries from 1e36 on -> the texture's mean,
+  NaN/inf uv -> the mean.
 
 :func:`run` returns the summary (``cases``, ``failures``, ``worst_loop``,
 ``mean_loop``, ...); :func:`main` prints it and returns 1 on any failure.
@@ -36,7 +40,9 @@ import numpy as np
 
 from .pyramid import LUMINANCE
 
-__all__ = ["SPECIAL_VALUES", "TEXTURES", "adversarial_lookups", "documented_bound",
+__all__ = ["SPECIAL_VALUES", "NEAR_OVERFLOW", "TINY_VALUES", "TEXTURES", "FILM_FILTERS",
+           "adversarial_lookups", "near_overflow_jacobians", "documented_bound", "film_loop_bound",
+           "film_overshoot", "loop_bound", "film_texture",
            "evaluate", "footprint_counts", "check_lookups", "run", "main"]
 
 FILTERS = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
@@ -44,6 +50,12 @@ WRAPS = ("repeat", "mirror", "clamp")
 #: Jacobian entries that break texture filters elsewhere.
 SPECIAL_VALUES = (0.0, 1e-45, -1e-45, 1e-40, -1e-40, 1e-30, -1e-30, 1e30, -1e30,
                   math.inf, -math.inf, math.nan)
+_FLT_MAX = float(np.finfo(np.float32).max)
+#: Finite Jacobian entries whose footprint products overflow float32 (a 3e38
+#: entry once gave NaN for every anisotropic lookup of a 1x1 texture).
+NEAR_OVERFLOW = (1e38, -1e38, 3e38, -3e38, _FLT_MAX, -_FLT_MAX)
+#: Entries mixed with them (an eccentricity beyond 1e68).
+TINY_VALUES = (0.0, 1e-45, -1e-40, 1e-30, -1e-30, 1e-8)
 
 _F32_EPS = float(np.finfo(np.float32).eps)
 
@@ -76,11 +88,12 @@ def adversarial_lookups(rng: np.random.Generator, n: int, width: int, height: in
     Returns float32 arrays uv (n, 2) and J (n, 4) = (du/dx, dv/dx, du/dy,
     dv/dy), a mixture of: random footprints from 1e-8 to 1e3 uv per pixel,
     rank-1 and one-zero-column Jacobians, rotated ellipses of eccentricity up
-    to 1e6, entries drawn from :data:`SPECIAL_VALUES`; uv uniform over a few
-    periods, exactly on texel edges and wrap seams, at +-1e7 and beyond, and
-    a few NaN/inf."""
+    to 1e6, entries drawn from :data:`SPECIAL_VALUES`, finite entries near
+    FLT_MAX (:data:`NEAR_OVERFLOW`) mixed with tiny and ordinary ones; uv
+    uniform over a few periods, exactly on texel edges and wrap seams, at
+    +-1e7 and beyond, and a few NaN/inf."""
     res = np.array([width, height], np.float64)
-    kind = rng.integers(0, 6, n)
+    kind = rng.integers(0, 7, n)
     scale = 10.0 ** rng.uniform(-8, 3, (n, 1))
     a = rng.standard_normal((n, 2)) * scale
     b = rng.standard_normal((n, 2)) * scale
@@ -100,6 +113,12 @@ def adversarial_lookups(rng: np.random.Generator, n: int, width: int, height: in
     pick = (kind == 4)[:, None] & (rng.random((n, 4)) < 0.5)
     jac = np.where(pick, special, jac)
     jac = np.where((kind == 5)[:, None], jac * 1e4, jac)        # far larger than the texture
+    # Near overflow: each entry near FLT_MAX (1/2), tiny (1/4) or as drawn.
+    big = np.array(NEAR_OVERFLOW)[rng.integers(0, len(NEAR_OVERFLOW), (n, 4))]
+    tiny = np.array(TINY_VALUES)[rng.integers(0, len(TINY_VALUES), (n, 4))]
+    mix = rng.random((n, 4))
+    near = np.where(mix < 0.5, big, np.where(mix < 0.75, tiny, jac))
+    jac = np.where((kind == 6)[:, None], near, jac)
 
     uv = rng.uniform(-2, 3, (n, 2))
     ukind = rng.integers(0, 8, n)
@@ -114,6 +133,16 @@ def adversarial_lookups(rng: np.random.Generator, n: int, width: int, height: in
     mask = (ukind == 4)[:, None] & (rng.random((n, 2)) < 0.3)
     uv = np.where(mask, bad[rng.integers(0, 3, (n, 2))], uv)
     return uv.astype(np.float32), jac.astype(np.float32)
+
+
+def near_overflow_jacobians() -> np.ndarray:
+    """Every combination of :data:`NEAR_OVERFLOW` and :data:`TINY_VALUES` in
+    the four Jacobian entries with at least one entry near FLT_MAX, (N, 4)
+    float32: rank-1, diagonal, one column near overflow and the other tiny."""
+    import itertools
+    values = NEAR_OVERFLOW + TINY_VALUES
+    jac = np.array(list(itertools.product(values, repeat=4)), np.float64)
+    return jac[(np.abs(jac) >= 1e38).any(1)].astype(np.float32)
 
 
 # ----------------------------------------------------------- evaluation
@@ -173,6 +202,81 @@ def documented_bound(tex) -> float:
             * (2 * e * m + math.sqrt(rec) + 1)}[tex.filter_type]
 
 
+#: Mitsuba reconstruction filters whose film kernels (``kernel=film``) are tried.
+FILM_FILTERS = ("box", "tent", "gaussian", "mitchell", "catmullrom", "lanczos")
+
+
+def film_overshoot(kernel) -> float:
+    """How far a ``kernel=film`` lookup may leave the texels' [min, max], as
+    a multiple of max - min: the 2-D kernel's negative mass relative to its
+    integral. A lookup is sum w_i T_i / sum w_i, so it exceeds max by at most
+    sum_{w_i < 0} |w_i| (max - min) / sum w_i. For the separable kx ky with
+    per-axis negative masses nx, ny (``AxisTable.negative_mass``, relative to
+    each axis's integral) the negative part is kx+ ky- + kx- ky+, which gives
+    nx + ny + 2 nx ny; (1 + nx)(1 + ny) - 1 leaves out one nx ny. The
+    tables' blur by the texels' reconstruction only lowers it."""
+    nx, ny = (t.negative_mass for t in kernel.tables)
+    return nx + ny + 2.0 * nx * ny
+
+
+def _inflation(tex) -> float:
+    """Largest factor by which a level's texels are smaller than on a
+    power-of-two pyramid (sizes halve rounded up), over the levels and axes
+    that have not shrunk to one texel (those the lookups clamp)."""
+    w0, h0 = tex.pyramid.sizes[0]
+    rho = 1.0
+    for level, (w, h) in enumerate(tex.pyramid.sizes):
+        for n, n0 in ((w, w0), (h, h0)):
+            if n0 >= 2 ** level:
+                rho = max(rho, n * 2 ** level / n0)
+    return rho
+
+
+def film_loop_bound(tex) -> float:
+    """Most texels a ``kernel=film`` lookup may visit (derived here for the
+    checks; not yet in the class docstring). Per level, the kernel's support
+    is a parallelogram: the strata box [-rx, rx] x [-ry, ry] mapped by the
+    clamped Jacobian J' (singular values s1 <= E s2, E = max_eccentricity x
+    the strata aspect), with r = support + sqrt(6) blur and the blur at most
+    sqrt(1/6) / s2 strata, so r <= support + 1 / s2. Its spans hold at most
+    area + 2 (ex + ey) + 1 texels, area = 4 rx ry s1 s2 <= 4 E (s2 Sx + 1)
+    (s2 Sy + 1) and ex, ey <= E (s2 (Sx + Sy) + 2). The finer level has s2 <
+    2 m, the coarser s2 < m (m = max_minor_texels); texels smaller than on a
+    power-of-two pyramid by rho scale s1, s2 by up to rho."""
+    kernel = tex.film_kernel
+    s = tex.settings
+    m, rho = s["max_minor_texels"], _inflation(tex)
+    e = s["max_eccentricity"] * kernel.aspect
+    sx, sy = (t.support for t in kernel.tables)
+    total = 0.0
+    for s2 in (2.0 * m, m):
+        area = 4.0 * rho * rho * e * (s2 * sx + 1.0) * (s2 * sy + 1.0)
+        extents = 2.0 * rho * e * (s2 * (sx + sy) + 2.0)
+        total += area + 2.0 * extents + 1.0
+    return total
+
+
+def loop_bound(tex) -> float:
+    """:func:`documented_bound`, or :func:`film_loop_bound` for an ``ewa``
+    texture with a film kernel set."""
+    if tex.filter_type == "ewa" and getattr(tex, "film_kernel", None) is not None:
+        return film_loop_bound(tex)
+    return documented_bound(tex)
+
+
+def film_texture(data: np.ndarray, name: str, strata: Tuple[int, int] = (1, 1), **kw):
+    """An ``ewa`` ``ellipse_bitmap`` of ``data`` (``kw``: more parameters)
+    using the film kernel of Mitsuba's ``name`` reconstruction filter for
+    ``strata`` = (nx, ny) strata, set as ``ellipse_path`` sets it for a
+    render."""
+    import mitsuba as mi
+    from .film_kernel import film_kernel
+    tex = mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(data), filter_type="ewa",
+                            **kw))
+    tex.set_film_kernel(film_kernel(mi.load_dict({"type": name}), *strata))
+    return tex
+
+
 def _twin(tex, data, wrap_mode, **kw):
     """A bilinear ellipse_bitmap on the same texels (the degenerate branch)."""
     import mitsuba as mi
@@ -206,8 +310,12 @@ def check_lookups(tex, data: np.ndarray, uv: np.ndarray, jac: np.ndarray,
     finite = np.isfinite(out).all(1)
     if not finite.all():
         fail("non-finite value", ~finite)
-    # Convex filters: in range, up to float32 rounding of the blend.
+    # Convex filters: in range, up to float32 rounding of the blend; a film
+    # kernel with negative lobes by at most its negative mass times the range.
     tol = 4 * _F32_EPS * np.maximum(np.abs(lo), np.abs(hi))
+    kernel = getattr(tex, "film_kernel", None) if ft == "ewa" else None
+    if kernel is not None:
+        tol = tol + film_overshoot(kernel) * (hi - lo)
     outside = ((out < lo - tol) | (out > hi + tol)).any(1) & finite
     if outside.any():
         fail(f"value outside the texels' range [{lo.tolist()}, {hi.tolist()}]", outside)
@@ -215,7 +323,7 @@ def check_lookups(tex, data: np.ndarray, uv: np.ndarray, jac: np.ndarray,
         off = (out != lo).any(1) & finite
         if off.any():
             fail(f"constant texture {lo.tolist()} not reproduced exactly", off)
-    bound = documented_bound(tex)
+    bound = loop_bound(tex)
     over = ~(counts <= bound)
     if over.any():
         fail(f"{counts.max():g} texels visited > documented bound {bound:.0f}", over)
@@ -238,6 +346,13 @@ def check_lookups(tex, data: np.ndarray, uv: np.ndarray, jac: np.ndarray,
         wrong = ~uv_bad & j_inf & (out != mean).any(1)
         if wrong.any():
             fail("infinite Jacobian did not give the texture's mean", wrong)
+        # Finite entries from 1e36 on: a footprint beyond any pyramid's top
+        # level (even after a 1e-3 to_uv and the eccentricity clamp), whose
+        # float32 arithmetic may overflow: the mean as well.
+        j_far = ~j_nan & ~j_inf & (np.abs(jac) >= 1e36).any(1)
+        wrong = ~uv_bad & j_far & (out != mean).any(1)
+        if wrong.any():
+            fail("near-overflow Jacobian did not give the texture's mean", wrong)
         if bilinear is not None:
             sel = ~uv_bad & (j_nan | j_zero)
             if sel.any():
@@ -282,17 +397,23 @@ def _load_errors(data) -> List[str]:
     return failures
 
 
+_FILM_STRATA = ((1, 1), (2, 1), (2, 2), (4, 2), (3, 3))
+
+
 def run(lookups: int = 24000, seed: int = 0, variant: Optional[str] = None,
-        filters: Sequence[str] = FILTERS, textures: Optional[Sequence[str]] = None
-        ) -> Dict[str, object]:
+        filters: Sequence[str] = FILTERS, textures: Optional[Sequence[str]] = None,
+        film_filters: Sequence[str] = FILM_FILTERS) -> Dict[str, object]:
     """Run the self-test; returns a summary dict.
 
     ``lookups`` is spread over every (texture, filter) pair, cycling through
-    the wrap modes. Keys: ``variant``, ``cases`` (lookups tried),
-    ``configurations``, ``failures`` (count), ``failure_messages`` (first
-    20), ``worst_loop`` / ``mean_loop`` (texels visited by EWA lookups that
-    ran the loop: worst and mean), ``loop_bound`` (documented EWA bound at
-    the default settings), ``seconds``."""
+    the wrap modes, plus one ``kernel=film`` configuration per texture
+    (cycling through ``film_filters`` and strata). Keys: ``variant``,
+    ``cases`` (lookups tried), ``configurations``, ``failures`` (count),
+    ``failure_messages`` (first 20), ``worst_loop`` / ``mean_loop`` (texels
+    visited by EWA lookups that ran the loop: worst and mean), ``loop_bound``
+    (documented EWA bound at the default settings), ``film_worst_loop`` and
+    ``film_loop_bound`` (the film kernels': worst count, largest
+    :func:`film_loop_bound` of the configurations), ``seconds``."""
     import mitsuba as mi
     import mi_ellipse
 
@@ -307,22 +428,33 @@ def run(lookups: int = 24000, seed: int = 0, variant: Optional[str] = None,
     per = max(16, lookups // max(1, len(names) * len(filters)))
     failures: List[str] = []
     ewa_counts: List[np.ndarray] = []
+    film_worst, film_bound = 0.0, 0.0
     cases = configs = 0
     bound = None
     for ti, name in enumerate(names):
         data = TEXTURES[name](rng)
-        for fi, ft in enumerate(filters):
+        method = "eval" if data.shape[2] == 3 else "eval_1"
+        runs = [(ft, None) for ft in filters]
+        if film_filters:
+            runs.append(("ewa", (film_filters[ti % len(film_filters)],
+                                 _FILM_STRATA[ti % len(_FILM_STRATA)])))
+        for fi, (ft, film) in enumerate(runs):
             wrap = WRAPS[(ti + fi) % len(WRAPS)]
-            tex = mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(data),
-                                    filter_type=ft, wrap_mode=wrap))
+            if film is None:
+                tex = mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(data),
+                                        filter_type=ft, wrap_mode=wrap))
+            else:
+                tex = film_texture(data, film[0], film[1], wrap_mode=wrap)
             twin = _twin(tex, data, wrap) if ft in ("trilinear", "anisotropic", "ewa") else None
             uv, jac = adversarial_lookups(rng, per, data.shape[1], data.shape[0])
-            method = "eval" if data.shape[2] == 3 else "eval_1"
             f, counts = check_lookups(tex, data, uv, jac, twin, method)
             failures += f
             cases += per
             configs += 1
-            if ft == "ewa":
+            if film is not None:
+                film_worst = max(film_worst, float(counts.max()))
+                film_bound = max(film_bound, film_loop_bound(tex))
+            elif ft == "ewa":
                 bound = documented_bound(tex)
                 ewa_counts.append(counts[counts > 4])    # 4 = bilinear, 1 = mean
     failures += _load_errors(TEXTURES["3x5"](rng))
@@ -336,6 +468,8 @@ def run(lookups: int = 24000, seed: int = 0, variant: Optional[str] = None,
         "worst_loop": float(loops.max()) if loops.size else 0.0,
         "mean_loop": float(loops.mean()) if loops.size else 0.0,
         "loop_bound": float(bound) if bound is not None else None,
+        "film_worst_loop": film_worst,
+        "film_loop_bound": film_bound,
         "seconds": round(time.time() - t0, 2),
     }
 
@@ -345,7 +479,9 @@ def _format(summary: Dict[str, object]) -> str:
              f"{summary['configurations']} texture/filter configurations, "
              f"{summary['failures']} failures, {summary['seconds']} s",
              f"  EWA loop: worst {summary['worst_loop']:.0f} texels, mean "
-             f"{summary['mean_loop']:.1f} (documented bound {summary['loop_bound']:.0f})"]
+             f"{summary['mean_loop']:.1f} (documented bound {summary['loop_bound']:.0f})",
+             f"  film kernels: worst {summary['film_worst_loop']:.0f} texels (derived bound "
+             f"{summary['film_loop_bound']:.0f})"]
     lines += [f"  FAIL {m}" for m in summary["failure_messages"]]
     return "\n".join(lines)
 

@@ -86,10 +86,14 @@ def bilinear_gradient(level, uv, mode):
 # ----------------------------------------------------------------- ellipses
 def jacobian(major, minor, angle, width, height, radius):
     """J whose footprint (``radius`` pixels mapped to level-0 texels of a
-    width x height texture) has these semi-axes, major axis at ``angle``."""
-    c, s = math.cos(angle), math.sin(angle)
-    M = np.array([[c, -s], [s, c]]) @ np.diag([major, minor]) / radius
-    return np.array([M[0, 0] / width, M[1, 0] / height, M[0, 1] / width, M[1, 1] / height])
+    width x height texture) has these semi-axes, major axis at ``angle``:
+    M = R(angle) diag(major, minor) / radius, J = M's columns per uv unit.
+    Numbers give (4,), arrays (broadcast) (..., 4); float64."""
+    c, s = np.cos(angle), np.sin(angle)
+    major, minor = np.asarray(major, np.float64), np.asarray(minor, np.float64)
+    return np.stack(np.broadcast_arrays(c * major / radius / width, s * major / radius / height,
+                                        -s * minor / radius / width, c * minor / radius / height),
+                    -1)
 
 
 def footprint_axes(jac, width, height, radius):

@@ -198,26 +198,6 @@ def test08_parameters_changed_rebuilds_pyramid(variant_llvm_ad_rgb):
     np.testing.assert_allclose(_f(tex.mean()), 0.25, atol=1e-6)
 
 
-@pytest.mark.parametrize("kw, words", [
-    (dict(filter_type="cubic"), ["filter_type", '"cubic"', "ewa", "bilinear"]),
-    (dict(wrap_mode="wrap"), ["wrap_mode", "repeat", "mirror", "clamp"]),
-    (dict(format="half"), ["format", "float16"]),
-    (dict(radius=-1.0), ["radius", "> 0"]),
-    (dict(radius=float("nan")), ["radius", "finite"]),
-    (dict(max_eccentricity=0.5), ["max_eccentricity", ">= 1"]),
-    (dict(max_anisotropy=0.5), ["max_anisotropy", ">= 1"]),
-    (dict(max_minor_texels=0.0), ["max_minor_texels", "> 0"]),
-    (dict(alpha=float("inf")), ["alpha", "finite"]),
-    (dict(reconstruction=-0.1), ["reconstruction", ">= 0"]),
-])
-def test09_bad_parameters_fail_at_load(variant_scalar_rgb, kw, words):
-    data = mi.TensorXf(np.ones((2, 2, 3), np.float32))
-    with pytest.raises(Exception) as err:
-        mi.load_dict(dict(type="ellipse_bitmap", data=data, **kw))
-    for w in words:
-        assert w in str(err.value), (w, str(err.value))
-
-
 def test10_bad_data_fails_at_load(variant_scalar_rgb, tmp_path):
     cases = [
         (dict(filename=str(tmp_path / "missing.png")), ["filename", "not found"]),

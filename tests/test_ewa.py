@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from lookup_utils import evaluate, footprint_info
+from oracles import jacobian
 from mi_ellipse.selftest import documented_bound
 
 H, W = 37, 53  # odd, non-power-of-two
@@ -99,26 +100,16 @@ def test02_alpha_and_radius_follow_the_oracle(variant_llvm_ad_rgb, alpha):
     assert np.max(np.abs(evaluate(tex, uv, jac) - ref)) <= 1e-4
 
 
-def level_colour_texture(size=64):
+def level_colour_texture(size=64, **settings):
     """A pyramid whose level l is the constant l (OpenImageIO's
-    texture-filtersize idea): a lookup's value is the level it used."""
+    texture-filtersize idea): a lookup's value is the level it used.
+    ``settings`` (ellipse_bitmap parameters) replace the defaults below."""
+    settings = dict(dict(max_eccentricity=64.0, max_minor_texels=2.0, radius=0.5), **settings)
     tex = mi.load_dict({"type": "ellipse_bitmap",
-                        "data": mi.TensorXf(np.zeros((size, size, 1), np.float32)),
-                        "max_eccentricity": 64.0, "max_minor_texels": 2.0, "radius": 0.5})
+                        "data": mi.TensorXf(np.zeros((size, size, 1), np.float32)), **settings})
     levels = [np.full(lv.shape, float(i), np.float32) for i, lv in enumerate(tex.pyramid.levels)]
     tex.set_levels(levels)
     return tex
-
-
-def jacobian(major, minor, angle, size=64, radius=0.5):
-    """J (per pixel, uv units) whose footprint ellipse has these semi-axes
-    (level-0 texels) with the major axis at ``angle``, on a ``size``² (or
-    ``size = (width, height)``) texture."""
-    w, h = (size, size) if np.isscalar(size) else size
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.array([[c, -s], [s, c]])
-    M = R @ np.diag([major, minor]) / radius
-    return np.array([M[0, 0] / w, M[1, 0] / h, M[0, 1] / w, M[1, 1] / h])
 
 
 def test03_level_depends_only_on_minor_radius(variants_rgb):
@@ -132,7 +123,7 @@ def test03_level_depends_only_on_minor_radius(variants_rgb):
     for minor in minors:
         expected = np.clip(np.log2(minor / 2.0), 0, tex.pyramid.level_count - 1)
         cases = [(ecc, a) for ecc in eccs for a in angles]
-        jac = np.array([jacobian(minor * ecc, minor, a) for ecc, a in cases])
+        jac = np.array([jacobian(minor * ecc, minor, a, 64, 64, 0.5) for ecc, a in cases])
         uv = rng.uniform(0, 1, (len(cases), 2))
         out = evaluate(tex, uv, jac)[:, 0]
         np.testing.assert_allclose(out, expected, atol=2e-4, err_msg=f"minor={minor}")
@@ -142,13 +133,8 @@ def test03_level_depends_only_on_minor_radius(variants_rgb):
 
 def test04_eccentricity_clamp_enlarges_minor(variant_llvm_ad_rgb):
     """Above max_eccentricity the minor becomes major / max_eccentricity."""
-    tex = level_colour_texture()
-    tex_clamped = mi.load_dict({"type": "ellipse_bitmap", "max_eccentricity": 4.0,
-                                "max_minor_texels": 2.0, "radius": 0.5,
-                                "data": mi.TensorXf(np.zeros((64, 64, 1), np.float32))})
-    tex_clamped.set_levels([np.full(lv.shape, float(i), np.float32)
-                            for i, lv in enumerate(tex.pyramid.levels)])
-    jac = np.array([jacobian(40.0, 1.0, a) for a in np.linspace(0, 3, 7)])
+    tex_clamped = level_colour_texture(max_eccentricity=4.0)
+    jac = np.array([jacobian(40.0, 1.0, a, 64, 64, 0.5) for a in np.linspace(0, 3, 7)])
     uv = np.full((7, 2), 0.4)
     expected = np.log2((40.0 / 4.0) / 2.0)
     np.testing.assert_allclose(evaluate(tex_clamped, uv, jac)[:, 0], expected, atol=2e-4)
@@ -157,14 +143,10 @@ def test04_eccentricity_clamp_enlarges_minor(variant_llvm_ad_rgb):
 def test05_trilinear_and_anisotropic_levels(variant_llvm_ad_rgb):
     """trilinear: level where the major diameter is one texel; anisotropic:
     where the clamped minor diameter is one texel."""
-    base = level_colour_texture()
-    levels = [np.full(lv.shape, float(i), np.float32) for i, lv in enumerate(base.pyramid.levels)]
     uv = np.full((4, 2), 0.37)
-    jac = np.array([jacobian(12.0, 3.0, a) for a in (0.0, 0.5, 1.5, 2.5)])
+    jac = np.array([jacobian(12.0, 3.0, a, 64, 64, 0.5) for a in (0.0, 0.5, 1.5, 2.5)])
     for ft, expected in [("trilinear", np.log2(24.0)), ("anisotropic", np.log2(6.0))]:
-        tex = mi.load_dict({"type": "ellipse_bitmap", "filter_type": ft, "max_eccentricity": 8.0,
-                            "data": mi.TensorXf(np.zeros((64, 64, 1), np.float32))})
-        tex.set_levels(levels)
+        tex = level_colour_texture(filter_type=ft, max_eccentricity=8.0)
         np.testing.assert_allclose(evaluate(tex, uv, jac)[:, 0], expected, atol=2e-4, err_msg=ft)
 
 
@@ -198,8 +180,8 @@ def test07_linear_ramp_gives_value_at_centre(variant_llvm_ad_rgb):
                         "wrap_mode": "clamp", "max_minor_texels": 4.0})
     rng = np.random.default_rng(9)
     uv = rng.uniform(0.3, 0.7, (300, 2))
-    jac = np.array([jacobian(rng.uniform(3, 20), rng.uniform(2, 3), rng.uniform(0, np.pi), size)
-                    for _ in range(300)])
+    jac = np.array([jacobian(rng.uniform(3, 20), rng.uniform(2, 3), rng.uniform(0, np.pi),
+                             size, size, 0.5) for _ in range(300)])
     out = evaluate(tex, uv, jac)[:, 0]
     expected = 0.2 + 0.5 * uv[:, 0] + 0.3 * uv[:, 1]
     # 0.8 / 256 is the value change over one texel: allow 5% of a texel.
@@ -217,8 +199,8 @@ def test08_rotation_invariance(variant_llvm_ad_rgb):
                         "wrap_mode": "clamp", "max_minor_texels": 100.0})  # level 0
     uv = np.full((20, 2), 32.5 / n)
     rng = np.random.default_rng(1)
-    jac = np.array([jacobian(rng.uniform(1, 16), rng.uniform(1, 2), rng.uniform(0, np.pi), n)
-                    for _ in range(20)])
+    jac = np.array([jacobian(rng.uniform(1, 16), rng.uniform(1, 2), rng.uniform(0, np.pi),
+                             n, n, 0.5) for _ in range(20)])
     same = jac[:, [2, 3, 0, 1]] * np.array([1, 1, -1, -1])  # (dx, dy) -> (dy, -dx)
     value = evaluate(tex, uv, jac)
     np.testing.assert_allclose(value, evaluate(tex, uv, same), atol=1e-6)
@@ -291,7 +273,7 @@ def test12_spans_along_rows_and_columns_agree(variant_llvm_ad_rgb, wrap_mode):
     uv = rng.uniform(-0.5, 1.5, (n, 2))
     # Thin ellipses, half longer in x, half in y (major 12, minor 1.5 texels).
     ang = np.where(np.arange(n) % 2 == 0, 0.3, np.pi / 2 - 0.3) + rng.normal(0, 0.2, n)
-    jac = np.array([jacobian(12.0, 1.5, a, (W, H)) for a in ang])
+    jac = np.array([jacobian(12.0, 1.5, a, W, H, 0.5) for a in ang])
     got = evaluate(tex, uv, jac)
     want = np.array([brute_force(data, u, j, wrap_mode, radius=0.5) for u, j in zip(uv, jac)])
     assert np.abs(got - want).max() <= 1e-4
@@ -377,7 +359,7 @@ def test15_sharp_kernels_on_thin_spans(variant_llvm_ad_rgb, alpha):
         # (majors >= 1 texel: smaller footprints are magnified, bilinear)
         for minor, major in ((0.5, 1.2), (0.55, 6.0), (0.8, 20.0), (1.5, 3.0)) + ((0.37, 8.0),) * 8:
             uv.append(rng.uniform(0, 1, 2))
-            jac.append(jacobian(major, minor, angle, (W, H)))
+            jac.append(jacobian(major, minor, angle, W, H, 0.5))
     uv, jac = np.array(uv), np.array(jac)
     got = evaluate(tex, uv, jac)[:, 0]
     with np.errstate(invalid="ignore"):  # 0 / 0 where no texel centre is inside

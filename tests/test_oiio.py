@@ -109,14 +109,10 @@ def test05_aov_partials_are_ray_differential_partials(variant_llvm_ad_rgb):
     params = sf.params({"res": 16})
     uv, dx, dy, direct, indirect, _ = oiio_peer.pixel_footprints(sf, params)
     from mi_ellipse.scenes import builtin_twin, load_scene
+    from mi_ellipse.bench_filter import primary_hits
     scene = load_scene(builtin_twin(sf), params)
-    sensor = scene.sensors()[0]
     W, H = 16, 12
-    idx = dr.arange(mi.UInt32, W * H)
-    pos = mi.Point2f((mi.Float(idx % W) + 0.5) / W, (mi.Float(idx // W) + 0.5) / H)
-    ray, _ = sensor.sample_ray_differential(0.0, 0.5, pos, mi.Point2f(0.5))
-    si = scene.ray_intersect(ray)
-    si.compute_uv_partials(ray)
+    si = primary_hits(scene)
     want = [np.array(v).T.reshape(H, W, 2) for v in (si.uv, si.duv_dx, si.duv_dy)]
     assert direct.sum() > 0.5 * W * H and not direct[0].any()  # floor below, sky above
     assert not indirect.any()

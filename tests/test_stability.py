@@ -9,10 +9,13 @@ mi_ellipse.selftest`` runs a compact version without pytest.
 What every lookup must satisfy (the class docstring; checked by
 :func:`mi_ellipse.selftest.check_lookups`): finite; inside the per-channel
 [min, max] of the texels (all five filters are convex combinations; 4 ulp of
-slack for the float32 blend); exactly the texel value on a constant texture;
-at most the documented number of texels visited (``footprint_info``'s count);
+slack for the float32 blend; ``kernel=film`` kernels with negative lobes may
+leave it by their negative mass times the range); exactly the texel value on
+a constant texture; at most the documented number of texels visited
+(``footprint_info``'s count; film kernels: ``selftest.film_loop_bound``);
 NaN/inf uv -> the texture's mean; for the footprint filters a NaN or all-zero
-Jacobian -> the bilinear lookup and an infinite one -> the mean.
+Jacobian -> the bilinear lookup, an infinite one or finite entries near
+FLT_MAX -> the mean.
 """
 import itertools
 import math
@@ -24,9 +27,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from mi_ellipse.selftest import (SPECIAL_VALUES, TEXTURES, adversarial_lookups, check_lookups,
-                                 documented_bound, evaluate)
+from mi_ellipse.selftest import (FILM_FILTERS, NEAR_OVERFLOW, SPECIAL_VALUES, TEXTURES,
+                                 adversarial_lookups, check_lookups, documented_bound, evaluate,
+                                 film_loop_bound, film_overshoot, film_texture, loop_bound,
+                                 near_overflow_jacobians)
 from lookup_utils import footprint_info as lookup_footprint_info
+from oracles import jacobian
 
 pytestmark = pytest.mark.stability
 
@@ -46,13 +52,14 @@ _TALLY = {"lookups": 0, "ewa_counts": []}
 @pytest.fixture(scope="module", autouse=True)
 def _report():
     yield
-    c = np.concatenate(_TALLY["ewa_counts"]) if _TALLY["ewa_counts"] else np.zeros(1)
+    c = np.concatenate(_TALLY["ewa_counts"] + [np.zeros(0)])
+    c = c if c.size else np.zeros(1)
     print(f"\nstability: {_TALLY['lookups']} checked lookups; EWA lookups that ran the "
           f"loop: worst {c.max():.0f} texels, mean {c.mean():.1f}")
 
 
 def _tex(data, **kw):
-    # The suite's Jacobians (_jac_rot) are made for a footprint radius of 0.5.
+    # The suite's Jacobians (oracles.jacobian) are made for a footprint radius of 0.5.
     kw.setdefault("radius", 0.5)
     return mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(np.asarray(data, np.float32)),
                              **kw))
@@ -71,15 +78,6 @@ def _check(tex, data, uv, jac, method=None, **twin_kw):
     if tex.filter_type == "ewa":
         _TALLY["ewa_counts"].append(counts[counts > 4])
     return counts
-
-
-def _jac_rot(theta, major, minor, w, h):
-    """J (N, 4) whose ellipse (radius 0.5) has semi-axes major, minor
-    (level-0 texels) with the major axis at angle theta."""
-    c, s = np.cos(theta), np.sin(theta)
-    a = 2.0 * np.stack([c * major / w, s * major / h], -1)
-    b = 2.0 * np.stack([-s * minor / w, c * minor / h], -1)
-    return np.concatenate([a, b], -1).astype(np.float32)
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +113,8 @@ def test02_degenerate_branches_are_the_documented_ones(variant_llvm_ad_rgb, rand
     mean = tex.pyramid.levels[-1].reshape(-1)
     if filter_type != "anisotropic":
         major = 0.49 if filter_type == "trilinear" else 0.99
-        small = _jac_rot(rng.uniform(0, np.pi, n), major, rng.uniform(0, major, n), 53, 37)
+        theta = rng.uniform(0, np.pi, n)
+        small = jacobian(major, rng.uniform(0, major, n), theta, 53, 37, 0.5).astype(np.float32)
         np.testing.assert_array_equal(evaluate(tex, uv, small), evaluate(bil, uv, small))
     for big in ([1e30, 0, 0, 1e30], [0, -1e30, 1e30, 0], [1e30, 1e30, 1e30, 1e30]):
         jac = np.tile(np.array(big, np.float32), (n, 1))
@@ -129,7 +128,7 @@ def test03_thin_ellipse_full_turn(variant_llvm_ad_rgb, random_rgb):
     same ellipse) give bit-identical values."""
     n = 7200
     theta = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    jac = _jac_rot(theta, 40.0, 40e-6, 53, 37)
+    jac = jacobian(40.0, 40e-6, theta, 53, 37, 0.5).astype(np.float32)
     uv = np.full((n, 2), [0.31, 0.62], np.float32)
     for ft in FOOTPRINT:
         for settings_ in ({}, {"max_eccentricity": 1e4, "max_minor_texels": 0.25}):
@@ -258,7 +257,7 @@ def test09_bright_texel_negative_and_hdr(variant_llvm_ad_rgb, filter_type):
     # Small footprints around texel (1, 1): 4 texels from the bright one.
     n = 500
     uv = (np.array([1.5 / 11, 1.5 / 9]) + rng.uniform(-0.3, 0.3, (n, 2)) / [11, 9]).astype(np.float32)
-    jac = _jac_rot(rng.uniform(0, np.pi, n), 1.2, 1.0, 11, 9)
+    jac = jacobian(1.2, 1.0, rng.uniform(0, np.pi, n), 11, 9, 0.5).astype(np.float32)
     if filter_type != "anisotropic":      # its taps may reach further
         assert np.all(evaluate(tex, uv, jac) == 0.0)
     hdr = TEXTURES["hdr"](rng)
@@ -304,13 +303,15 @@ def test11_loop_bound_on_non_square_pyramids(variant_llvm_ad_rgb):
         n = 6000
         uv = rng.uniform(-1, 2, (n, 2)).astype(np.float32)
         rho = 10.0 ** rng.uniform(0, 3.6, n)          # up to 4000 level-0 texels
-        jac = _jac_rot(rng.uniform(0, np.pi, n), rho, rho * rng.uniform(0.05, 1, n), w, h)
+        theta = rng.uniform(0, np.pi, n)
+        jac = jacobian(rho, rho * rng.uniform(0.05, 1, n), theta, w, h, 0.5).astype(np.float32)
         counts = _check(tex, data, uv, jac)
         assert counts.max() <= documented_bound(tex)
     ramp = np.tile(np.linspace(0, 1, 4097, dtype=np.float32), (3, 1))[..., None]
     tex = _tex(ramp, filter_type="ewa", wrap_mode="clamp")
     uv = np.array([[0.5, 0.5], [0.3, 0.1]], np.float32)
-    jac = _jac_rot(np.zeros(2), np.array([300.0, 300.0]), np.array([300.0, 300.0]), 4097, 3)
+    jac = jacobian(np.full(2, 300.0), np.full(2, 300.0), np.zeros(2), 4097, 3, 0.5)
+    jac = jac.astype(np.float32)
     np.testing.assert_allclose(evaluate(tex, uv, jac, "eval_1")[:, 0], uv[:, 0], atol=2e-3)
 
 
@@ -378,6 +379,8 @@ BAD_PARAMETERS = [
     (dict(alpha=1e-9), ["'alpha'", ">= 0.001"]),
     (dict(reconstruction=float("nan")), ["'reconstruction'", "finite"]),
     (dict(reconstruction=-1.0), ["'reconstruction'", ">= 0 and <= 10000"]),
+    (dict(alpha=float("inf")), ["'alpha'", "finite"]),
+    (dict(format="half"), ['format "half"', '"float16"']),
     (dict(filter_type="cubic"), ['filter_type "cubic"', '"nearest"', '"ewa"']),
     (dict(filter_type="EWA"), ['filter_type "EWA"', 'must be one of']),
     (dict(wrap_mode="tile"), ['wrap_mode "tile"', '"repeat"', '"clamp"']),
@@ -389,8 +392,9 @@ BAD_PARAMETERS = [
 @pytest.mark.parametrize("kw,words", BAD_PARAMETERS,
                          ids=[next(iter(k)) + "=" + str(next(iter(k.values())))[:12]
                               for k, _ in BAD_PARAMETERS])
-def test14_bad_parameters_fail_at_load(variant_llvm_ad_rgb, kw, words):
-    """One clear error at load that names the parameter and the legal range."""
+def test14_bad_parameters_fail_at_load(variants_rgb, kw, words):
+    """One clear error at load that names the parameter and the legal range
+    (in scalar_rgb and llvm_ad_rgb)."""
     d = dict(type="ellipse_bitmap", **kw)
     if "to_uv" in kw:
         d["to_uv"] = T([[1, 0, 0, float("nan")], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
@@ -594,8 +598,135 @@ def test23_selftest_summary(variant_llvm_ad_rgb):
     from mi_ellipse import selftest
     s = selftest.run(lookups=4000, seed=3)
     assert s["failures"] == 0, s["failure_messages"]
-    assert s["cases"] >= 4000 and s["configurations"] == len(TEXTURES) * 5
+    assert s["cases"] >= 4000 and s["configurations"] == len(TEXTURES) * 6   # 5 + kernel=film
     assert 0 < s["mean_loop"] <= s["worst_loop"] <= s["loop_bound"]
+    assert 4 < s["film_worst_loop"] <= s["film_loop_bound"]
     text = selftest._format(s)
     assert "0 failures" in text and "worst" in text
     _TALLY["lookups"] += s["cases"]
+
+
+# ================================================ near overflow, film kernels
+_FILM_STRATA = [(1, 1), (2, 1), (2, 2), (4, 2), (3, 3)]
+
+
+def test24_reported_nan_anisotropic_1x1_at_3e38(variant_llvm_ad_rgb):
+    """The bug report: a 1x1 texture, filter_type=anisotropic, every
+    Jacobian entry 3e38 (finite) gave NaN in 2000 of 2000 lanes. Cause: the
+    ellipse was computed with M scaled by 1/max|entry|, and that reciprocal
+    of 1.5e38 is a denormal, flushed to 0 on Dr.Jit's worker threads (arrays
+    over 16 lanes): the ellipse became a point, the tap count 0/0. Now the
+    texel, for 1 to 2000 lanes and either sign."""
+    data = np.array([[[0.2, 0.7, 1.5]]], np.float32)
+    tex = _tex(data, filter_type="anisotropic")
+    for n in (1, 16, 17, 2000):
+        uv = np.random.default_rng(n).uniform(-1, 2, (n, 2)).astype(np.float32)
+        for v in (3e38, -3e38):
+            out = evaluate(tex, uv, np.full((n, 4), v, np.float32))
+            np.testing.assert_array_equal(out, np.tile(data[0, 0], (n, 1)))
+
+
+@pytest.mark.parametrize("lanes", [4, 64])
+def test25_ellipse_axes_near_overflow_and_denormal(variant_llvm_ad_rgb, lanes):
+    """ellipse_axes at the depth of the bug, on the calling thread (4 lanes)
+    and on worker threads (64; they flush denormals): 1e38 and 5e37 entries
+    keep their semi-axes (float64 SVD, 1e-6 relative); a major axis beyond
+    FLT_MAX (2 x 3e38) is the infinite footprint (huge, not valid), never an
+    inf marked valid (anisotropic's tap count was inf / inf); denormal
+    entries give finite axes or the invalid branch, never inf or NaN
+    (1 / 1e-40 overflowed on the calling thread)."""
+    from mi_ellipse.ellipse import ellipse_axes
+
+    def axes(m):
+        m = np.asarray(m, np.float32)
+        col = lambda j: mi.Vector2f(np.full(lanes, m[0, j]), np.full(lanes, m[1, j]))
+        e = ellipse_axes(col(0), col(1))
+        return [np.array(v) for v in (e.major, e.minor, e.valid, e.huge)]
+
+    for m in ([[1e38, 0], [0, 5e37]], [[1e38, -1e38], [5e37, 1e38]], [[3e38, 0], [0, 1e-30]]):
+        major, minor, valid, huge = axes(m)
+        want = np.linalg.svd(np.array(m, np.float64), compute_uv=False)
+        assert valid.all() and not huge.any()
+        np.testing.assert_allclose(major, want[0], rtol=1e-6)
+        assert np.all(np.abs(minor - want[1]) <= 1e-6 * want[0])
+    major, minor, valid, huge = axes([[3e38, 3e38], [3e38, 3e38]])
+    assert huge.all() and not valid.any()
+    for m in ([[1e-40, 0], [0, 1e-40]], [[1e-40, 1e-40], [1e-40, 1e-40]], [[1e-45, 0], [0, -1e-45]]):
+        major, minor, valid, huge = axes(m)
+        assert not huge.any()
+        assert np.all(np.isfinite(major[valid]) & np.isfinite(minor[valid]))
+
+
+@pytest.mark.parametrize("texture", list(TEXTURES))
+def test26_near_overflow_jacobians_every_filter_and_size(variant_llvm_ad_rgb, texture):
+    """Every combination of 1e38, 3e38, FLT_MAX (both signs) with tiny
+    entries (0, denormals, 1e-30, 1e-8) in the four entries, at least one
+    near overflow (19440 lanes; rank-1, diagonal, one column tiny), for every
+    filter type and every kernel=film kernel, at random uv: finite, in
+    range, and the texture's mean for the footprint filters (check_lookups);
+    and 16-lane batches, which Dr.Jit runs on the calling thread (where
+    denormals are kept)."""
+    data = TEXTURES[texture](np.random.default_rng(0))
+    rng = np.random.default_rng(26)
+    jac = near_overflow_jacobians()
+    uv = rng.uniform(-1, 2, (len(jac), 2)).astype(np.float32)
+    few = rng.choice(len(jac), 16, replace=False)
+    texes = [_tex(data, filter_type=ft, wrap_mode=WRAPS[i % 3]) for i, ft in enumerate(FILTERS)]
+    texes += [film_texture(data, name, _FILM_STRATA[i % len(_FILM_STRATA)],
+                           wrap_mode=WRAPS[i % 3]) for i, name in enumerate(FILM_FILTERS)]
+    for tex in texes:
+        _check(tex, data, uv, jac)
+        _check(tex, data, uv[few], jac[few])
+
+
+@pytest.mark.parametrize("name", FILM_FILTERS)
+def test27_film_kernels_adversarial(variant_llvm_ad_rgb, name):
+    """kernel=film with every Mitsuba rfilter's kernel, for several strata,
+    on every adversarial texture (1x1 included) under adversarial lookups
+    (extreme, NaN and infinite Jacobians, NaN/inf and far uv): finite;
+    inside [min, max] widened by the kernel's negative mass times the range
+    (selftest.film_overshoot: nx + ny + 2 nx ny of the per-axis negative
+    masses; tent 4x2 allows 1.40, measured worst 0.28); a constant texture
+    exactly; a 1x1 texture its texel everywhere; degenerate branches as for
+    ewa; at most selftest.film_loop_bound texels (measured worst 3608 for
+    tent 4x2, of 19458 allowed there on the 4097x3 texture)."""
+    for ti, (tn, make) in enumerate(TEXTURES.items()):
+        data = make(np.random.default_rng(ti))
+        strata = _FILM_STRATA[ti % len(_FILM_STRATA)]
+        rng = np.random.default_rng(27 + ti)
+        tex = film_texture(data, name, strata, wrap_mode=WRAPS[ti % 3])
+        assert tex.film_kernel is not None
+        uv, jac = adversarial_lookups(rng, 3000, data.shape[1], data.shape[0])
+        counts = _check(tex, data, uv, jac)
+        assert counts.max() <= film_loop_bound(tex)
+        if tn == "1x1":
+            np.testing.assert_array_equal(evaluate(tex, uv, jac), np.tile(data[0, 0], (len(uv), 1)))
+
+
+def test28_film_range_check_has_teeth(variant_llvm_ad_rgb, monkeypatch):
+    """The widened range is the kernel's: tent at 2x1 strata has per-axis
+    negative masses 0.39 and 0, box none; tent's lookups of a step ring past
+    [0, 1], within its tolerance, and are caught without it."""
+    from mi_ellipse import selftest
+    from mi_ellipse.film_kernel import film_kernel
+
+    tent = film_kernel(mi.load_dict({"type": "tent"}), 2, 1)
+    box = film_kernel(mi.load_dict({"type": "box"}), 2, 1)
+    nx, ny = (t.negative_mass for t in tent.tables)
+    assert nx > 0.3 and ny == 0 and film_overshoot(tent) == pytest.approx(nx)
+    assert film_overshoot(box) == 0
+    # A step texture under the tent kernel rings past [0, 1].
+    data = np.zeros((32, 32, 1), np.float32)
+    data[:, 16:] = 1.0
+    tex = film_texture(data, "tent", (2, 1), wrap_mode="clamp")
+    n = 400
+    uv = np.stack([np.linspace(0.3, 0.7, n), np.full(n, 0.5)], 1).astype(np.float32)
+    jac = np.tile(np.array([3.0 / 32, 0, 0, 3.0 / 32], np.float32), (n, 1))
+    out = evaluate(tex, uv, jac, "eval_1")[:, 0]
+    over = max(-out.min(), out.max() - 1.0)
+    assert 1e-3 < over <= film_overshoot(tent)
+    failures, _ = check_lookups(tex, data, uv, jac, None, "eval_1")
+    assert not failures
+    monkeypatch.setattr(selftest, "film_overshoot", lambda kernel: 0.0)
+    failures, _ = check_lookups(tex, data, uv, jac, None, "eval_1")
+    assert failures and "outside the texels' range" in failures[0]
