@@ -583,6 +583,18 @@ class Lookups:
         # Maps at this level: texel sizes grow by w0 / width per axis.
         sx, sy = width / self.w0, height / self.h0
         (f00, f01), (f10, f11) = fwd
+        # A level that has shrunk to one texel along an axis (the 17x1 level
+        # of a 4097x3 texture) no longer halves the footprint there: the
+        # support spanned thousands of rows of a one-row level (2.1 million
+        # texels in one lookup). As in ewa_level, such an axis is shrunk to
+        # its extent on a power-of-two pyramid, never below the level's size
+        # (the unblurred support still covers a period). A no-op on
+        # power-of-two textures and wherever the support fits in the level.
+        nominal = self.nominal_scale(lvl)
+        hx = dr.fma(dr.abs(f00), kx_tab.support, dr.abs(f01) * ky_tab.support) * sx
+        hy = dr.fma(dr.abs(f10), kx_tab.support, dr.abs(f11) * ky_tab.support) * sy
+        sx = sx * dr.minimum(1.0, dr.maximum(nominal * self.w0 * inv_w, width / hx))
+        sy = sy * dr.minimum(1.0, dr.maximum(nominal * self.h0 * inv_h, height / hy))
         f00, f01, f10, f11 = f00 * sx, f01 * sx, f10 * sy, f11 * sy
         (m00, m01), (m10, m11) = inv
         m00, m10, m01, m11 = m00 / sx, m10 / sx, m01 / sy, m11 / sy
