@@ -301,33 +301,38 @@ def _define_class():
         (``camera`` takes 2.5x the time of ``none`` on a Cornell box with
         EWA-textured walls, ``glossy`` 1.01x), hence ``glossy``.
 
-        *Sample count and jitter*: the partials are per pixel times
-        :math:`\text{spp}^{-\text{spp\_exponent}}`; each texture applies its
-        own ``radius`` on top. Measured on an emissive checkerboard plane to
-        the horizon (EWA, RMSE against a box-filtered 2048-spp reference,
-        ``bench_integrator`` section ``spp``): at 1 spp pixel centres give
-        0.066 and jittered samples 0.137, so centres are the 1-spp default;
-        with jitter, exponent 0 / 0.25 / 0.5 give 0.071 / 0.079 / 0.087 at
-        4 spp and 0.038 / 0.044 / 0.049 at 16 spp (centres stay at 0.066), so
-        jitter with full-pixel footprints (exponent 0) is the better of the
-        random choices: the blur of the filter and that of the
-        box-distributed samples add. Better still are deterministic strata
-        (measured with radius 0.8, RMSE at 1 / 4 / 16 spp): plane 0.026 /
-        0.0156 / 0.0070, tunnel 0.023 / 0.0074 / 0.0040, mirror 0.029 / 0.014
-        / 0.0064, zoneplate 0.017 / 0.0074 / 0.0045, against jitter with
-        exponent 0 at 4 / 16 spp on the plane 0.075 / 0.055 and Mitsuba's
-        stratified sampler with its jitter 0.057 / 0.048: each sample's
-        footprint covers its stratum, so together they cover the pixel box
-        without the jitter's extra blur or noise. Hence: strata for square
-        sample counts, jitter for the others; a regular grid antialiases
-        geometric edges as supersampling does.
+        *Sample count, strata and the film*: spp = nx x ny (the
+        factorisation closest to square, nx >= ny: 2 = 2x1, 8 = 4x2, 32 =
+        8x4, a prime p = p x 1); sample k goes through the centre of stratum
+        (k mod nx, k div nx) and hands textures its stratum as footprint
+        (``duv_dx`` / nx, ``duv_dy`` / ny), so that the footprints tile the
+        pixel at every sample count. For that lattice the integrator computes
+        the per-sample kernel with which the film's own splatting converges
+        to the film's reference (:func:`mi_ellipse.film_kernel.film_kernel`
+        from ``film.rfilter()``: the stratum's box for ``box``, a
+        cardinal-like kernel for ``gaussian``) and reports it, for the
+        render, to every ``kernel=film`` texture (``set_film_kernel``).
+        Measured (``mi-ellipse bench``, plane, EWA film kernel, RMSE against
+        each film's own reference): see the README's table; before, with
+        full-pixel footprints at non-square counts, 2, 8 and 32 spp were 2-3x
+        worse than 1 spp, and strata with the stratum's box now make a box
+        film's render equal the exact pixel integral at every spp
+        (``tests/test_film_renders.py``). ``jitter=true`` jitters the
+        positions (footprints per pixel times
+        :math:`\text{spp}^{-\text{spp\_exponent}}`, no kernel reported:
+        textures use their Gaussian); measured on the plane before strata
+        (EWA, box reference, ``bench_integrator`` section ``spp``): jittered
+        samples 0.137 at 1 spp against 0.066 for the pixel centre, exponent
+        0 / 0.25 / 0.5 gave 0.071 / 0.079 / 0.087 at 4 spp, so 0 is its
+        default. ``jitter=false`` puts every sample at the pixel centre.
         ``offset`` 0 / 0.3 / 1 gave 0.064 / 0.066 / 0.069 at 1 spp.
 
         Without footprint-needing textures (``differentials = auto``) the
         integrator renders with Mitsuba's C++ render loop and traces plain
         rays: the same samples, sampler dimensions and cost as ``path``.
         With them, a Python render loop of the same structure generates the
-        camera rays (pixel centres or jittered, see ``jitter``). The C++ loop
+        camera rays (stratum centres, pixel centres or jittered, see
+        ``jitter``). The C++ loop
         scales camera-ray differentials by :math:`1/\sqrt{\text{spp}}` before
         calling ``sample()``; ``sample()`` undoes that, so calling it from
         either loop gives the same partials.
