@@ -49,7 +49,7 @@ from .metrics import equal_error, flip, pareto_front, rmse
 from .reference import BOX, ReferenceSpec, film_name, gaussian_name, get_reference
 from .oiio_peer import METHOD as PEER_METHOD
 from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneError, SceneFile,
-                     builtin_twin, load_scene, plugins_available, release_scenes, render_timed)
+                     load_scene, plugins_available, release_scenes, render_timed)
 
 __all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "run_bench", "root_message",
            "release_scenes", "SETTING_KEYS"]
@@ -190,7 +190,7 @@ def scene_for(scene: SceneFile, method: Method, params: Mapping[str, str]
               ) -> Tuple[SceneFile, Dict[str, str]]:
     """The scene file and parameters that render ``method``."""
     if method.builtin:
-        target = builtin_twin(scene) if scene.uses_ellipse else scene
+        target = scene.twin() if scene.uses_ellipse else scene
     else:
         if not scene.uses_ellipse:
             raise SceneError(f"scene '{scene.path}' has no {ELLIPSE_TEXTURE} texture; "

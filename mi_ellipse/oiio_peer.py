@@ -106,13 +106,12 @@ def scene_texture(sf: SceneFile, params) -> PeerTexture:
     reason = applies(sf)
     if reason:
         raise SceneError(reason)
-    elem = copy.deepcopy(_radiance_textures(builtin_twin(sf))[0])
+    elem = copy.deepcopy(_radiance_textures(sf.twin())[0])
     for e in elem.iter():  # $parameters, file names relative to the scene
         for k, v in e.attrib.items():
             e.set(k, sf.resolve(v, params))
-        if e.tag == "string" and e.get("name") == "filename" and \
-                not Path(e.get("value")).is_absolute():
-            e.set("value", str((sf.path.parent / e.get("value")).resolve()))
+        if e.tag == "string" and e.get("name") == "filename":
+            e.set("value", str(sf.file_path(e.get("value"))))
     get = {e.get("name"): e.get("value") for e in elem if e.tag in ("string", "boolean")}
     wrap = get.get("wrap_mode", "repeat")
     if wrap not in WRAPS:

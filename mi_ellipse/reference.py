@@ -43,7 +43,7 @@ from typing import Dict, Mapping, Optional, Tuple
 import numpy as np
 
 from .metrics import rmse
-from .scenes import SceneFile, builtin_twin, load_scene, release_scenes, supersampled
+from .scenes import SceneFile, load_scene, release_scenes, supersampled
 
 __all__ = ["ReferenceSpec", "Reference", "get_reference", "box_downsample",
            "gaussian_downsample", "gaussian_kernel", "gaussian_name", "default_cache_dir", "BOX",
@@ -224,7 +224,7 @@ def _parse_gaussian(kind: str) -> Tuple[float, float]:
 def _reference_params(scene: SceneFile, params: Mapping[str, str]) -> Dict[str, str]:
     """Parameters that shape the reference: those the builtin twin uses, but
     with bilinear lookups and without the sample count."""
-    twin = builtin_twin(scene)
+    twin = scene.twin()
     used = twin.referenced_params()
     out = {k: str(v) for k, v in {**twin.defaults, **params}.items() if k in used}
     out.pop("spp", None)
@@ -237,15 +237,10 @@ def _reference_params(scene: SceneFile, params: Mapping[str, str]) -> Dict[str, 
 def _reference_key(scene: SceneFile, params: Mapping[str, str], spec: ReferenceSpec,
                    variant: str) -> Tuple[str, dict]:
     import mitsuba as mi
-    twin = builtin_twin(scene)
+    twin = scene.twin()
     ss = supersampled(twin, params, spec.supersample)
-    files = {}
-    for e in ss.tree.iter("string"):
-        if e.get("name") == "filename":
-            p = Path(e.get("value"))
-            p = p if p.is_absolute() else scene.path.parent / p
-            if p.exists():
-                files[p.name] = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+    files = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+             for p in ss.filenames(params) if p.exists()}
     desc = {"scene": scene.name, "xml": ss.to_xml(), "params": dict(sorted(params.items())),
             "spec": asdict(spec), "variant": variant, "mitsuba": mi.__version__,
             "files": files}
@@ -266,7 +261,7 @@ def get_reference(scene: SceneFile, params: Mapping[str, str] = {},
     from .textures import ensure_scene_textures
     from .images import read_exr, write_exr
 
-    ensure_scene_textures(scene.path)  # the key hashes the textures
+    ensure_scene_textures(scene)  # the key hashes the textures
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     rparams = _reference_params(scene, params)
     key, desc = _reference_key(scene, rparams, spec, mi.variant())
@@ -281,7 +276,7 @@ def get_reference(scene: SceneFile, params: Mapping[str, str] = {},
         except Exception:  # unreadable or foreign file: render it again
             pass
 
-    twin = builtin_twin(scene)
+    twin = scene.twin()
     ss = supersampled(twin, rparams, spec.supersample)
     width, height = ss.film_size(rparams)
     sub_spp = max(2, spec.spp // spec.supersample ** 2)

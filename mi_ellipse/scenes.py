@@ -147,6 +147,35 @@ class SceneFile:
     def to_xml(self) -> str:
         return ET.tostring(self.tree.getroot(), encoding="unicode")
 
+    # -- files -------------------------------------------------------------------
+    def file_path(self, value: str) -> Path:
+        """The file a ``filename`` value of this scene names: relative values
+        are relative to the scene's folder, as Mitsuba resolves them. The
+        one place of that rule (loading from text, references' keys, test
+        textures and the OIIO peer use it)."""
+        p = Path(value)
+        return p if p.is_absolute() else (self.path.parent / p).resolve()
+
+    def filenames(self, params: Mapping[str, str] = {}) -> List[Path]:
+        """Every file the scene's ``<string name="filename">`` values name,
+        with ``params`` applied (values that still hold a parameter are
+        skipped)."""
+        out = []
+        for e in self.tree.iter("string"):
+            if e.get("name") == "filename":
+                value = self.resolve(e.get("value", ""), params)
+                if value and "$" not in value:
+                    out.append(self.file_path(value))
+        return out
+
+    def twin(self) -> "SceneFile":
+        """:func:`builtin_twin` of this scene, derived once (do not modify it)."""
+        cached = getattr(self, "_twin", None)
+        if cached is None:
+            cached = builtin_twin(self)
+            object.__setattr__(self, "_twin", cached)
+        return cached
+
     def referenced_params(self) -> set:
         """Names of the parameters some attribute value uses."""
         names = set()
@@ -277,7 +306,7 @@ def load_scene(scene: SceneFile, params: Mapping[str, str] = {}):
     """
     import mitsuba as mi
     from .textures import ensure_scene_textures
-    ensure_scene_textures(scene.path)
+    ensure_scene_textures(scene)
     declared = scene.defaults
     kwargs = {k: str(v) for k, v in params.items() if k in declared}
     missing = plugins_available(scene)

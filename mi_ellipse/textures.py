@@ -108,25 +108,20 @@ def write_textures(out_dir: Optional[Path] = None, names: Optional[Iterable[str]
 
 
 
-def ensure_scene_textures(scene_path: Path) -> List[Path]:
-    """Generate every missing texture that the XML scene ``scene_path`` refers to.
+def ensure_scene_textures(scene) -> List[Path]:
+    """Generate every missing texture that an XML scene refers to.
 
-    A ``filename`` property whose file is missing and whose stem names one of
-    :data:`TEXTURES` is generated at the path the scene expects (relative paths
-    are relative to the scene's folder, as Mitsuba resolves them). Other missing
-    files are left for Mitsuba to report. Returns the paths generated.
+    ``scene`` is a :class:`mi_ellipse.scenes.SceneFile` (or the path of
+    one). A file name (``SceneFile.filenames``: relative to the scene's
+    folder, as Mitsuba resolves them) that is missing and whose stem names
+    one of :data:`TEXTURES` is generated there. Other missing files are left
+    for Mitsuba to report. Returns the paths generated.
     """
-    scene_path = Path(scene_path)
+    from .scenes import SceneFile
+    if not isinstance(scene, SceneFile):
+        scene = SceneFile.read(scene)
     made = []
-    for elem in ET.parse(scene_path).iter("string"):
-        if elem.get("name") != "filename":
-            continue
-        value = elem.get("value", "")
-        if "$" in value:
-            continue
-        path = Path(value)
-        if not path.is_absolute():
-            path = scene_path.parent / path
+    for path in scene.filenames():
         if not path.exists() and path.stem in TEXTURES and path.suffix.lower() == ".png":
             made.append(write_texture(path.stem, path))
     return made
