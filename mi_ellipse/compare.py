@@ -60,7 +60,7 @@ def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
     records. ``scene_path`` is a file or a :class:`SceneFile` (e.g. one
     :func:`mi_ellipse.scenes.upgraded`)."""
     from tqdm import tqdm
-    from .figures import crops, error_maps, side_by_side
+    from .pictures import crops, error_maps, side_by_side
     from .images import write_exr, write_png
 
     out_dir = Path(out_dir)

@@ -28,7 +28,7 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from .figures import error_maps, side_by_side
+from .pictures import error_maps, side_by_side
 from .images import write_exr
 from .metrics import flip_map
 from .metrics import rmse as rmse_of
