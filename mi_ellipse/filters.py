@@ -718,8 +718,9 @@ class Lookups:
     def film(self, uv, a, b, kernel, params, active):
         """The film-matched kernel lookup (``kernel=film``): the screen->
         texel map ``[a b]`` (level-0 texels per stratum) with its
-        eccentricity clamped, the two levels around the one where the
-        clamped minor singular value covers ``max_minor_texels``, blended.
+        eccentricity clamped, the two levels around the one where half the
+        clamped minor singular value (the minor radius of a stratum) covers
+        ``max_minor_texels``, blended.
 
         Degenerate cases as :meth:`ewa`: a footprint below a texel (the
         kernel's blur by the texel's own reconstruction would exceed the
@@ -737,7 +738,13 @@ class Lookups:
         ua = mi.Vector2f(dr.select(valid, a, mi.Vector2f(1.0, 0.0)))
         ub = mi.Vector2f(dr.select(valid, b, mi.Vector2f(0.0, 1.0)))
         fwd, inv = clamped_maps(ua, ub, e)
-        lvl = level_of(e.minor, max_minor, self.level_count)
+        # The level as EWA's: where the minor *radius* (half a stratum, the
+        # half-width of the pixel box at 1 spp) covers max_minor_texels.
+        # Measured (mi-ellipse bench, 1 spp, max_minor_texels 2 with the full
+        # stratum, i.e. this): zoneplate RMSE 0.0164 -> 0.0069 (box film),
+        # 0.0081 -> 0.0057 (gaussian), tunnel 0.0244 -> 0.0082 / 0.0095 ->
+        # 0.0040, plane and mirror unchanged or better.
+        lvl = level_of(0.5 * e.minor, max_minor, self.level_count)
         l0 = dr.floor(lvl)
         t = lvl - l0
         top = self.level_count - 1

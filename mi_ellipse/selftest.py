@@ -233,23 +233,24 @@ def _inflation(tex) -> float:
 
 
 def film_loop_bound(tex) -> float:
-    """Most texels a ``kernel=film`` lookup may visit (derived here for the
-    checks; not yet in the class docstring). Per level, the kernel's support
+    """Most texels a ``kernel=film`` lookup may visit (the class docstring
+    states the same bound). Per level, the kernel's support
     is a parallelogram: the strata box [-rx, rx] x [-ry, ry] mapped by the
     clamped Jacobian J' (singular values s1 <= E s2, E = max_eccentricity x
     the strata aspect), with r = support + sqrt(6) blur and the blur at most
     sqrt(1/6) / s2 strata, so r <= support + 1 / s2. Its spans hold at most
     area + 2 (ex + ey) + 1 texels, area = 4 rx ry s1 s2 <= 4 E (s2 Sx + 1)
     (s2 Sy + 1) and ex, ey <= E (s2 (Sx + Sy) + 2). The finer level has s2 <
-    2 m, the coarser s2 < m (m = max_minor_texels); texels smaller than on a
-    power-of-two pyramid by rho scale s1, s2 by up to rho."""
+    4 m, the coarser s2 < 2 m (m = max_minor_texels: the level is where half
+    of s2, the minor radius of a stratum, covers m texels); texels smaller
+    than on a power-of-two pyramid by rho scale s1, s2 by up to rho."""
     kernel = tex.film_kernel
     s = tex.settings
     m, rho = s["max_minor_texels"], _inflation(tex)
     e = s["max_eccentricity"] * kernel.aspect
     sx, sy = (t.support for t in kernel.tables)
     total = 0.0
-    for s2 in (2.0 * m, m):
+    for s2 in (4.0 * m, 2.0 * m):
         area = 4.0 * rho * rho * e * (s2 * sx + 1.0) * (s2 * sy + 1.0)
         extents = 2.0 * rho * e * (s2 * (sx + sy) + 2.0)
         total += area + 2.0 * extents + 1.0

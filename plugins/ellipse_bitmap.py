@@ -176,7 +176,13 @@ def _define_class():
              two neighbouring levels are blended (the finer one then has a
              minor radius of 1 to 2 times this). 2 lowered the plane's error by
              3% for twice the texels, 0.5 raised it by 18% for half: 1 is the
-             knee (pbrt's choice too). (Default: 1)
+             knee (pbrt's choice too). With ``kernel=film`` the minor radius
+             is half the clamped minor singular value of a stratum's
+             Jacobian (a box film's kernel is that half-width); measured at 1
+             spp against each film's reference, this halved or third'ed the
+             error on the zoneplate and the tunnel (0.0164 -> 0.0069 and
+             0.0244 -> 0.0082, box film) against the full stratum width.
+             (Default: 1)
          * - alpha
            - |float|
            - Falloff of the truncated Gaussian weight exp(-alpha q) - exp(-alpha),
@@ -210,9 +216,11 @@ def _define_class():
         half-widths Rx, Ry (the kernel's, plus that blur; Rx = 2.5 + 0.4 for
         the gaussian film at 1 spp, 0.5 + 0.4 for a box) is visited by spans
         as above; the eccentricity clamp is relative to the strata's aspect.
-        Per level at most about 16 Rx Ry a e m^2 + 4 (Rx + Ry) a e m + 1
+        Per level at most about 64 Rx Ry a e m^2 + 8 (Rx + Ry) a e m + 1
         texels (a = nx / ny of the strata): the level's minor singular value
-        is below 2 m texels per stratum, the major one below 2 e a m.
+        is below 4 m texels per stratum, the major one below 4 e a m
+        (``mi_ellipse.selftest.film_loop_bound``, with the slack of
+        non-power-of-two pyramids, is what the stability suite checks).
 
         Degenerate cases, on purpose: footprints whose major radius is below
         one texel are magnified, a bilinear lookup at level 0. A Jacobian with
