@@ -52,8 +52,9 @@ _RECURRENCE_MAX_ALPHA = 20.0
 # 72, 77 ms per 10^6 with an exp2 per texel; with the weight recurrence and
 # consecutive indices 4, 5, 6, 8 gave 61, 60, 63, 65 ms).
 _UNROLL = 4
-# The same for the film kernel's loop (two table lookups a texel).
-_FILM_UNROLL = 2
+# The same for the film kernel's loop (two table lookups a texel; 2 x 10^5
+# random footprints, gaussian film: 1, 2, 4, 8 gave 945, 717, 638, 664 ms).
+_FILM_UNROLL = 4
 _LOG2_E = 1.0 / math.log(2.0)
 
 
