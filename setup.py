@@ -8,7 +8,7 @@ setup(
     python_requires=">=3.9",
     # The Mitsuba plugins live in the top-level plugins/ folder (one plugin per
     # module, as in Mitsuba) and are installed as the subpackage mi_ellipse.plugins.
-    packages=["mi_ellipse", "mi_ellipse.plugins"],
+    packages=["mi_ellipse", "mi_ellipse.bench", "mi_ellipse.plugins"],
     package_dir={"mi_ellipse": "mi_ellipse", "mi_ellipse.plugins": "plugins"},
     install_requires=[
         "mitsuba==3.9.1",         # the renderer we extend
@@ -25,5 +25,5 @@ setup(
         # OpenImageIO's TextureSystem as a benchmark peer (oiio:default), maketx interop
         "oiio": ["openimageio>=3.2"],
     },
-    entry_points={"console_scripts": ["mi-ellipse=mi_ellipse.cli:main"]},
+    entry_points={"console_scripts": ["mi-ellipse=mi_ellipse.bench.cli:main"]},
 )

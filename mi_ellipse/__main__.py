@@ -1,6 +1,6 @@
 """``python -m mi_ellipse``: the ``mi-ellipse`` command."""
 import sys
 
-from .cli import main
+from .bench.cli import main
 
 sys.exit(main())

@@ -48,7 +48,7 @@ _SUM_LOOP = -1
 _RECURRENCE_MAX_ALPHA = 20.0
 
 # Texels of a span handled per loop iteration in EWA (measured with
-# mi_ellipse.bench_filter's plane lookups on AVX-512: 2, 3, 4, 6 gave 90, 77,
+# mi_ellipse.bench.filter_bench's plane lookups on AVX-512: 2, 3, 4, 6 gave 90, 77,
 # 72, 77 ms per 10^6 with an exp2 per texel; with the weight recurrence and
 # consecutive indices 4, 5, 6, 8 gave 61, 60, 63, 65 ms).
 _UNROLL = 4

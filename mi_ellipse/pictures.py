@@ -1,6 +1,6 @@
 """Pictures for people (PNG, matplotlib): renders side by side, zoomed crops
 and error heat maps. Library room: ``mi_ellipse.testing`` draws its failure
-pictures with them; the harness's plots (``mi_ellipse.figures``) build on them."""
+pictures with them; the harness's plots (``mi_ellipse.bench.figures``) build on them."""
 from __future__ import annotations
 
 import math

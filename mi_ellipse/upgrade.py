@@ -21,7 +21,7 @@ What changes, in all three:
   Mitsuba's own lookup.
 
 Nothing else changes; a scene with none of these comes back unchanged. The
-reverse, ours to Mitsuba's, is :func:`mi_ellipse.scenes.builtin_twin`.
+reverse, ours to Mitsuba's, is :func:`mi_ellipse.bench.scenes.builtin_twin`.
 """
 from __future__ import annotations
 

@@ -219,7 +219,7 @@ def _define_class():
         Per level at most about 64 Rx Ry a e m^2 + 8 (Rx + Ry) a e m + 1
         texels (a = nx / ny of the strata): the level's minor singular value
         is below 4 m texels per stratum, the major one below 4 e a m
-        (``mi_ellipse.selftest.film_loop_bound``, with the slack of
+        (``mi_ellipse.bench.selftest.film_loop_bound``, with the slack of
         non-power-of-two pyramids, is what the stability suite checks).
 
         Degenerate cases, on purpose: footprints whose major radius is below

@@ -18,7 +18,7 @@ AOV_NAMES = ("footprint_major", "footprint_minor", "footprint_level", "footprint
 DIFFERENTIAL_MODES = ("auto", "on", "off")
 ROUGH_MODES = ("none", "glossy", "camera")
 
-# Defaults (the class docstring says why; ``python -m mi_ellipse.bench_integrator``
+# Defaults (the class docstring says why; ``python -m mi_ellipse.bench.integrator_bench``
 # measures them).
 DEFAULT_OFFSET = 0.3          # mental ray's projection helper, as issue 4 asks
 DEFAULT_SPP_EXPONENT = 0.0    # full-pixel footprints at every sample count

@@ -31,7 +31,7 @@ import numpy as np
 mi.set_variant("llvm_ad_rgb")
 
 import mi_ellipse  # noqa: E402  (registers the plugins)
-from mi_ellipse.textures import checker  # noqa: E402
+from mi_ellipse.bench.textures import checker  # noqa: E402
 
 
 def _texture(kind, data, repeats):

@@ -26,7 +26,7 @@ import numpy as np
 
 mi.set_variant("llvm_ad_rgb")
 import mi_ellipse  # noqa: E402  (registers the plugins)
-from mi_ellipse import scenes  # noqa: E402
+from mi_ellipse.bench import scenes  # noqa: E402
 
 SWEEP = (1, 2, 3, 4, 8, 16, 32, 64)
 BILINEAR = (1, 4, 16, 64, 256)

@@ -6,7 +6,7 @@ differentials (issue 3's render-cost target), on scenes/plane.xml at 1 spp.
 `ellipse_path` is forced to trace differentials for both (`differentials=on`),
 so the ratio is the cost of the filter alone. The plane's texture is switched
 between the two filters in interleaved rounds after a warm-up round
-(`mi_ellipse.scenes.filter_times`); printed are the median times and the
+(`mi_ellipse.bench.scenes.filter_times`); printed are the median times and the
 median of the per-round ratios, twice per resolution.
 """
 import argparse
@@ -26,7 +26,7 @@ def main(argv=None):
     import mi_ellipse
     mi_ellipse.register()
     from mi_ellipse.plugins.ellipse_path import footprint_textures
-    from mi_ellipse.scenes import SceneFile, filter_times, load_scene, release_scenes
+    from mi_ellipse.bench.scenes import SceneFile, filter_times, load_scene, release_scenes
 
     sf = SceneFile.read(ROOT / "scenes" / "plane.xml")
     for res in args.res.split(","):

@@ -36,9 +36,9 @@ def main(argv=None):
     mi_ellipse.register()
     from mi_ellipse import metrics
     from mi_ellipse.plugins.ellipse_path import footprint_textures
-    from mi_ellipse.reference import get_reference, BOX
-    from mi_ellipse.scenes import SceneFile, load_scene
-    from mi_ellipse.textures import ensure_scene_textures
+    from mi_ellipse.bench.reference import get_reference, BOX
+    from mi_ellipse.bench.scenes import SceneFile, load_scene
+    from mi_ellipse.bench.textures import ensure_scene_textures
 
     path = Path(args.scene)
     ensure_scene_textures(path)
@@ -93,14 +93,14 @@ def _time_ratio(scene, tex, runs):
     """Median over ``runs`` pairs of 1-spp renders of (time with ``tex`` as
     EWA) / (time with it bilinear)."""
     import statistics
-    from mi_ellipse.scenes import filter_times
+    from mi_ellipse.bench.scenes import filter_times
     t = filter_times(scene, tex, ("ewa", "bilinear"), runs)
     return statistics.median(e / b for e, b in zip(t["ewa"], t["bilinear"]))
 
 
 def _mean_texels(scene, tex):
     """Mean texels per lookup over the image's primary hits."""
-    from mi_ellipse.bench_filter import primary_hits
+    from mi_ellipse.bench.filter_bench import primary_hits
     si = primary_hits(scene)
     count = np.array(tex.footprint_info(si, si.is_valid())[3])
     valid = np.array(si.is_valid())

@@ -1,11 +1,11 @@
 """Helpers for tests: evaluate a texture at many (uv, J) in any variant
-(mi_ellipse.selftest's, with float32 inputs and an optional J)."""
+(mi_ellipse.bench.selftest's, with float32 inputs and an optional J)."""
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_ellipse import selftest
-from mi_ellipse.selftest import surface_interactions
+from mi_ellipse.bench import selftest
+from mi_ellipse.bench.selftest import surface_interactions
 
 
 def _inputs(uv, jac):

@@ -11,7 +11,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_ellipse.metrics import rmse
-from mi_ellipse.textures import checker
+from mi_ellipse.bench.textures import checker
 
 RES = (64, 48)
 

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mi_ellipse.cli import main
-from mi_ellipse.scenes import SceneFile, builtin_twin, supersampled
+from mi_ellipse.bench.cli import main
+from mi_ellipse.bench.scenes import SceneFile, builtin_twin, supersampled
 from mi_ellipse.testing import images_close  # noqa: F401  (fixture)
-from mi_ellipse.textures import TEXTURES, checker, ensure_scene_textures, zoneplate
+from mi_ellipse.bench.textures import TEXTURES, checker, ensure_scene_textures, zoneplate
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "scenes"
@@ -296,3 +296,18 @@ def test14_compare_upgrades_a_mitsuba_scene(tmp_path, capsys):
         ("ellipse_bitmap:ewa", 1), ("bitmap:bilinear", 2)}
     box = {r["method"]: r["rmse"] for r in records if r["reference"] == "box"}
     assert box["ellipse_bitmap:ewa"] < box["bitmap:bilinear"]  # EWA at 1 spp beats 2 spp
+
+
+def test15_library_never_imports_the_harness():
+    """The two rooms: importing every library module (and registering the
+    plugins) loads nothing of mi_ellipse.bench."""
+    import subprocess
+    import sys
+    code = ("import mitsuba as mi; mi.set_variant('llvm_ad_rgb'); import sys, pkgutil, importlib;"
+            "import mi_ellipse;"
+            "[importlib.import_module('mi_ellipse.' + m.name) for m in pkgutil.iter_modules("
+            "mi_ellipse.__path__) if m.name not in ('bench', '__main__')];"
+            "bad = sorted(m for m in sys.modules if m.startswith('mi_ellipse.bench'));"
+            "print(bad); sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mi_ellipse.pyramid import Pyramid, pack_levels_jit
-from mi_ellipse.selftest import surface_interactions
+from mi_ellipse.bench.selftest import surface_interactions
 from test_ewa import brute_force_weights, random_footprints
 
 FOOTPRINT_FILTERS = ["ewa", "trilinear", "anisotropic"]

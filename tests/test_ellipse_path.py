@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import mi_ellipse
-from mi_ellipse.bench_integrator import checker as _checker  # RGB, 0/1
+from mi_ellipse.bench.integrator_bench import checker as _checker  # RGB, 0/1
 
 
 

@@ -83,12 +83,20 @@ def _room(filter_type="ewa", res=(12, 9)):
                   "emitter": {"type": "area", "radiance": _texture(filter_type)}}})
 
 
-def _weights(scene, seed=1):
-    """Random image-space weights: the loss is sum(weights * image)."""
+def _weights(scene, seed=1, aovs=True):
+    """Random image-space weights: the loss is sum(weights * image). With
+    ``aovs=False`` the AOV channels weigh 0: their values (hundreds of texels
+    a lookup) are splatted by a gaussian film with atomic adds whose order
+    varies between renders, and their float32 rounding would swamp a
+    finite difference of the radiance."""
     film = scene.sensors()[0].film()
     w, h = film.crop_size()
-    c = film.base_channels_count() + len(scene.integrator().aov_names())
-    return mi.TensorXf(np.random.default_rng(seed).normal(size=(h, w, c)).astype(np.float32))
+    base = film.base_channels_count()
+    c = base + len(scene.integrator().aov_names())
+    wts = np.random.default_rng(seed).normal(size=(h, w, c)).astype(np.float32)
+    if not aovs:
+        wts[..., base:] = 0.0
+    return mi.TensorXf(wts)
 
 
 def _loss(image, weights):
@@ -134,8 +142,8 @@ def _finite_difference(scene, params, key, index, weights, spp, eps=1e-2):
     return (losses[0] - losses[1]) / (2 * eps)
 
 
-def _check_gradient(scene, key, spp=1, count=4, rtol=2e-3):
-    weights = _weights(scene)
+def _check_gradient(scene, key, spp=1, count=4, rtol=2e-3, aov_weights=True):
+    weights = _weights(scene, aovs=aov_weights)
     params, grad = _reverse(scene, key, weights, spp)
     flat = grad.reshape(-1)
     assert np.all(np.isfinite(flat))
@@ -203,7 +211,7 @@ def test04_gradients_with_a_gaussian_film_strata_and_aovs(variant_llvm_ad_rgb):
     """4 spp on 2x2 strata, the gaussian film's kernel (splatted into the
     neighbours), footprint AOVs in the image (their weights are ignored)."""
     scene = _plane("ewa", rfilter="gaussian", footprint_aovs=True)
-    _check_gradient(scene, "plane.emitter.radiance.data", spp=4)
+    _check_gradient(scene, "plane.emitter.radiance.data", spp=4, aov_weights=False)
 
 
 @pytest.mark.parametrize("key", ["floor.bsdf.reflectance.value", "wall.bsdf.reflectance.data",

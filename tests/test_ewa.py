@@ -9,7 +9,7 @@ import pytest
 
 from lookup_utils import evaluate, footprint_info
 from oracles import jacobian
-from mi_ellipse.selftest import documented_bound
+from mi_ellipse.bench.selftest import documented_bound
 
 H, W = 37, 53  # odd, non-power-of-two
 

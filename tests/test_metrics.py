@@ -4,10 +4,10 @@ import math
 import numpy as np
 import pytest
 
-from mi_ellipse.compare import hardest_window
+from mi_ellipse.bench.compare import hardest_window
 from mi_ellipse.images import linear_to_srgb
 from mi_ellipse.metrics import equal_error, flip, loglog_interp, pareto_front, rmse
-from mi_ellipse.reference import (box_downsample, gaussian_downsample, gaussian_kernel,
+from mi_ellipse.bench.reference import (box_downsample, gaussian_downsample, gaussian_kernel,
                                   gaussian_name, _parse_gaussian)
 
 

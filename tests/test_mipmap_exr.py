@@ -9,7 +9,7 @@ import OpenEXR
 import pytest
 
 from lookup_utils import evaluate
-from mi_ellipse.cli import main
+from mi_ellipse.bench.cli import main
 from mi_ellipse.mipmap_exr import (MIPMAP_LEVELS, ROUND_UP, MipmapError, file_level_sizes,
                                    read_layout, read_levels, texture_levels, write_mipmap)
 from mi_ellipse.pyramid import build_levels, level_sizes

@@ -13,11 +13,11 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_ellipse import oiio_peer
-from mi_ellipse.cli import main
+from mi_ellipse.bench import oiio_peer
+from mi_ellipse.bench.cli import main
 from mi_ellipse.mipmap_exr import read_levels, write_mipmap
 from mi_ellipse.pyramid import build_levels
-from mi_ellipse.scenes import SceneFile
+from mi_ellipse.bench.scenes import SceneFile
 
 ROOT = Path(__file__).resolve().parent.parent
 PLANE = ROOT / "scenes" / "plane.xml"
@@ -108,8 +108,8 @@ def test05_aov_partials_are_ray_differential_partials(variant_llvm_ad_rgb):
     sf = SceneFile.read(PLANE)
     params = sf.params({"res": 16})
     uv, dx, dy, direct, indirect, _ = oiio_peer.pixel_footprints(sf, params)
-    from mi_ellipse.scenes import builtin_twin, load_scene
-    from mi_ellipse.bench_filter import primary_hits
+    from mi_ellipse.bench.scenes import builtin_twin, load_scene
+    from mi_ellipse.bench.filter_bench import primary_hits
     scene = load_scene(builtin_twin(sf), params)
     W, H = 16, 12
     si = primary_hits(scene)
@@ -154,7 +154,7 @@ def test07_without_openimageio_the_commands_say_what_to_install(monkeypatch, cap
             main(argv)
         assert e.value.code == 2
         assert "pip install 'mi_ellipse[oiio]'" in capsys.readouterr().err
-    from mi_ellipse.bench import peer_runs
+    from mi_ellipse.bench.accuracy import peer_runs
     assert peer_runs(SceneFile.read(PLANE)) == ([], oiio_peer.MISSING)
     with pytest.raises(SystemExit):
         main(["compare", str(PLANE), "--peers", "pbrt:default", "-o", str(tmp_path)])

@@ -4,10 +4,10 @@ Adversarial and property-based lookups of ``ellipse_bitmap`` with hand-made
 surface interactions, in ``llvm_ad_rgb`` (thousands of lanes per call) and
 ``scalar_rgb`` (a few, Python runs per lookup there); adversarial scenes; bad
 parameters. Run alone with ``pytest -m stability``; ``python -m
-mi_ellipse.selftest`` runs a compact version without pytest.
+mi_ellipse.bench.selftest`` runs a compact version without pytest.
 
 What every lookup must satisfy (the class docstring; checked by
-:func:`mi_ellipse.selftest.check_lookups`): finite; inside the per-channel
+:func:`mi_ellipse.bench.selftest.check_lookups`): finite; inside the per-channel
 [min, max] of the texels (all five filters are convex combinations; 4 ulp of
 slack for the float32 blend; ``kernel=film`` kernels with negative lobes may
 leave it by their negative mass times the range); exactly the texel value on
@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from mi_ellipse.selftest import (FILM_FILTERS, NEAR_OVERFLOW, SPECIAL_VALUES, TEXTURES,
+from mi_ellipse.bench.selftest import (FILM_FILTERS, NEAR_OVERFLOW, SPECIAL_VALUES, TEXTURES,
                                  adversarial_lookups, check_lookups, documented_bound, evaluate,
                                  film_loop_bound, film_overshoot, film_texture, loop_bound,
                                  near_overflow_jacobians)
@@ -593,9 +593,9 @@ def test22_footprint_aovs_with_emissive_texture(variant_llvm_ad_rgb, checker):
 
 # ================================================================ summary
 def test23_selftest_summary(variant_llvm_ad_rgb):
-    """mi_ellipse.selftest (behind `mi-ellipse selftest`) runs clean and
+    """mi_ellipse.bench.selftest (behind `mi-ellipse selftest`) runs clean and
     reports its numbers."""
-    from mi_ellipse import selftest
+    from mi_ellipse.bench import selftest
     s = selftest.run(lookups=4000, seed=3)
     assert s["failures"] == 0, s["failure_messages"]
     assert s["cases"] >= 4000 and s["configurations"] == len(TEXTURES) * 6   # 5 + kernel=film
@@ -707,7 +707,7 @@ def test28_film_range_check_has_teeth(variant_llvm_ad_rgb, monkeypatch):
     """The widened range is the kernel's: tent at 2x1 strata has per-axis
     negative masses 0.39 and 0, box none; tent's lookups of a step ring past
     [0, 1], within its tolerance, and are caught without it."""
-    from mi_ellipse import selftest
+    from mi_ellipse.bench import selftest
     from mi_ellipse.film_kernel import film_kernel
 
     tent = film_kernel(mi.load_dict({"type": "tent"}), 2, 1)

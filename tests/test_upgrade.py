@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mi_ellipse
-from mi_ellipse.scenes import SceneFile, builtin_twin, load_scene, upgraded
+from mi_ellipse.bench.scenes import SceneFile, builtin_twin, load_scene, upgraded
 from mi_ellipse.testing import images_close  # noqa: F401  (fixture)
 from mi_ellipse.upgrade import UpgradeWarning, rebase_filenames, upgrade_file, upgrade_tree
 

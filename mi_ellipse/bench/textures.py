@@ -24,7 +24,7 @@ from typing import Callable, Dict, Iterable, List, Optional
 
 import numpy as np
 
-from .images import write_png
+from ..images import write_png
 
 __all__ = ["TEXTURES", "checker", "zoneplate", "write_texture", "write_textures",
            "ensure_scene_textures", "default_texture_dir"]
@@ -72,7 +72,7 @@ TEXTURES: Dict[str, Callable[[], np.ndarray]] = {
 
 def default_texture_dir() -> Path:
     """``cache/textures`` next to ``scenes/`` in the repository (where scenes look)."""
-    return Path(__file__).resolve().parent.parent / "cache" / "textures"
+    return Path(__file__).resolve().parents[2] / "cache" / "textures"
 
 
 def write_texture(name: str, path: Path) -> Path:
@@ -111,7 +111,7 @@ def write_textures(out_dir: Optional[Path] = None, names: Optional[Iterable[str]
 def ensure_scene_textures(scene) -> List[Path]:
     """Generate every missing texture that an XML scene refers to.
 
-    ``scene`` is a :class:`mi_ellipse.scenes.SceneFile` (or the path of
+    ``scene`` is a :class:`mi_ellipse.bench.scenes.SceneFile` (or the path of
     one). A file name (``SceneFile.filenames``: relative to the scene's
     folder, as Mitsuba resolves them) that is missing and whose stem names
     one of :data:`TEXTURES` is generated there. Other missing files are left

@@ -102,7 +102,7 @@ class PeerTexture:
 def scene_texture(sf: SceneFile, params) -> PeerTexture:
     """Load the emissive texture of ``sf`` (texels, wrap mode, ``to_uv``)."""
     import mitsuba as mi
-    from .pyramid import load_texels
+    from ..pyramid import load_texels
     reason = applies(sf)
     if reason:
         raise SceneError(reason)
@@ -135,7 +135,7 @@ def make_texture(texels: np.ndarray, cache_dir: Path) -> Path:
     """A mip-mapped texture made by OIIO's ``make_texture`` (default
     settings) from ``texels`` written to a float EXR; cached by content."""
     import OpenImageIO as oiio
-    from .images import write_exr
+    from ..images import write_exr
     rgb = texels if texels.shape[2] == 3 else np.repeat(texels, 3, axis=2)
     rgb = np.ascontiguousarray(rgb, dtype=np.float32)
     key = hashlib.sha1(rgb.tobytes() + str(rgb.shape).encode() +

@@ -9,11 +9,11 @@ For every method — Mitsuba's ``bitmap`` nearest and bilinear supersampled at
 1…256 spp (the price of accuracy by supersampling), and each ``ellipse_bitmap``
 filter type at 1, 4, 16 spp plus a few settings of ``radius``,
 ``max_eccentricity`` and ``max_minor_texels``, and OpenImageIO's
-TextureSystem as a peer (``oiio:default``, :mod:`mi_ellipse.oiio_peer`; an
+TextureSystem as a peer (``oiio:default``, :mod:`mi_ellipse.bench.oiio_peer`; an
 optional extra, skipped with a note without it) — it measures the render time
 (median of 3 renders after a warm-up render; one scene configuration loaded at
 a time, the sample count and seed changed through ``mi.render``) and the error
-against two cached converged references (:mod:`mi_ellipse.reference`):
+against two cached converged references (:mod:`mi_ellipse.bench.reference`):
 
 * ``box``: what the box-filtered film converges to. The fair comparison:
   supersampling converges to it, and it is what a pixel "really" shows.
@@ -45,7 +45,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .metrics import equal_error, flip, pareto_front, rmse
+from ..metrics import equal_error, flip, pareto_front, rmse
 from .reference import BOX, ReferenceSpec, film_name, gaussian_name, get_reference
 from .oiio_peer import METHOD as PEER_METHOD
 from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneError, SceneFile,
@@ -155,7 +155,7 @@ def _method_overrides(scene: SceneFile, params: Mapping[str, str], method: Metho
     (ellipse_bitmap's ``GPU_FILTERS``, radius 0.5, their best setting on every
     scene) get their own default radius instead of the scene's, which is
     EWA's (0.8), unless a run sets ``radius`` itself (a sweep or -D)."""
-    from .plugins.ellipse_bitmap import GPU_FILTERS, GPU_RADIUS
+    from ..plugins.ellipse_bitmap import GPU_FILTERS, GPU_RADIUS
     over = {k: str(v) for k, v in method.settings}
     if (not method.builtin and method.filter_type in GPU_FILTERS and "radius" not in over
             and "radius" in scene.defaults
@@ -179,7 +179,7 @@ def _settings_of(scene: SceneFile, params: Mapping[str, str], method: Method) ->
 def _gaussian_of(scene: SceneFile, params: Mapping[str, str], settings: Mapping[str, float]
                  ) -> str:
     # (ellipse_bitmap's defaults where the scene sets none)
-    from .plugins.ellipse_bitmap import DEFAULTS
+    from ..plugins.ellipse_bitmap import DEFAULTS
     values = {**scene.defaults, **params}
     radius = settings.get("radius", float(values.get("radius", DEFAULTS["radius"])))
     alpha = float(values.get("alpha", DEFAULTS["alpha"]))
@@ -239,7 +239,7 @@ def texture_only_mask(scene: SceneFile, params: Mapping[str, str], margin: float
     error is the texture filter's. (H, W) bool."""
     import drjit as dr
     import mitsuba as mi
-    from .plugins.ellipse_path import footprint_textures
+    from ..plugins.ellipse_path import footprint_textures
     sc = load_scene(scene, params)
     shapes = [sh for _, shs in footprint_textures(sc) for sh in shs]
     sensor = sc.sensors()[0]

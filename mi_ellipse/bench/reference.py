@@ -42,7 +42,7 @@ from typing import Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
-from .metrics import rmse
+from ..metrics import rmse
 from .scenes import SceneFile, load_scene, release_scenes, supersampled
 
 __all__ = ["ReferenceSpec", "Reference", "get_reference", "box_downsample",
@@ -59,7 +59,7 @@ def default_cache_dir() -> Path:
     env = os.environ.get("MI_ELLIPSE_CACHE")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent / "cache"
+    return Path(__file__).resolve().parents[2] / "cache"
 
 
 @dataclass(frozen=True)
@@ -101,7 +101,7 @@ def film_kernel_weights(k: int, rfilter: str) -> Tuple[np.ndarray, int]:
     """Sub-pixel weights of a Mitsuba ``rfilter`` (its ``eval``, separable):
     as :func:`gaussian_kernel`, (K, q0)."""
     import mitsuba as mi
-    from .film_kernel import filter_function
+    from ..film_kernel import filter_function
     rf = mi.load_dict({"type": rfilter})
     radius = float(rf.radius())
     q0 = math.floor(k / 2 - 0.5 - radius * k)
@@ -259,7 +259,7 @@ def get_reference(scene: SceneFile, params: Mapping[str, str] = {},
     """
     import mitsuba as mi
     from .textures import ensure_scene_textures
-    from .images import read_exr, write_exr
+    from ..images import read_exr, write_exr
 
     ensure_scene_textures(scene)  # the key hashes the textures
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()

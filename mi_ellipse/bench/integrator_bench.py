@@ -2,9 +2,9 @@
 
 Command lines (from the repository root)::
 
-    python -m mi_ellipse.bench_integrator --quick          # about a minute on 2 cores
-    python -m mi_ellipse.bench_integrator                  # the full run, a few minutes
-    python -m mi_ellipse.bench_integrator --only mirror,spp --json out/bench_integrator.json
+    python -m mi_ellipse.bench.integrator_bench --quick          # about a minute on 2 cores
+    python -m mi_ellipse.bench.integrator_bench                  # the full run, a few minutes
+    python -m mi_ellipse.bench.integrator_bench --only mirror,spp --json out/bench_integrator.json
 
 Sections (``--only`` takes a comma-separated subset):
 
@@ -56,7 +56,7 @@ import time
 import numpy as np
 
 from . import textures
-from .metrics import rmse
+from ..metrics import rmse
 
 SECTIONS = ("equality", "time", "overhead", "mirror", "spp", "rough")
 
@@ -178,7 +178,7 @@ def converged(scene, integrator, spp, chunk=256, seed=1000):
 
 def mirror_mask(scene):
     """Pixels whose camera ray (pixel centre) hits a shape without emitter."""
-    from .bench_filter import primary_hits
+    from .filter_bench import primary_hits
     film = scene.sensors()[0].film()
     W, H = film.crop_size()
     si = primary_hits(scene)
@@ -390,7 +390,7 @@ def section_rough(cfg, out):
 
 # ---------------------------------------------------------------- main
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m mi_ellipse.bench_integrator",
+    ap = argparse.ArgumentParser(prog="python -m mi_ellipse.bench.integrator_bench",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="smaller images and sample counts")
     ap.add_argument("--only", default=",".join(SECTIONS),
@@ -410,7 +410,7 @@ def main(argv=None):
     import mi_ellipse
     mi_ellipse.register()
 
-    out = {"command": " ".join(["python -m mi_ellipse.bench_integrator"] + list(argv or sys.argv[1:])),
+    out = {"command": " ".join(["python -m mi_ellipse.bench.integrator_bench"] + list(argv or sys.argv[1:])),
            "variant": mi.variant()}
     t0 = time.perf_counter()
     for name in only:

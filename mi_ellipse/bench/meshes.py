@@ -1,6 +1,6 @@
 """Meshes for the scenes: a coarse, faceted cylinder with interpolated uv.
 
-    python -m mi_ellipse.meshes        # rewrites scenes/meshes/cylinder24.obj
+    python -m mi_ellipse.bench.meshes        # rewrites scenes/meshes/cylinder24.obj
 
 The cylinder (axis z, radius 1, z in [0, 1]) has ``facets`` flat sides; its
 vertex uv are the cylindrical projection at the vertices (u = angle / 2 pi,
@@ -17,7 +17,7 @@ from pathlib import Path
 
 def cylinder_obj(facets: int = 24) -> str:
     """Wavefront OBJ text of the open faceted cylinder (seam vertices doubled)."""
-    lines = [f"# faceted cylinder, {facets} facets, written by mi_ellipse.meshes"]
+    lines = [f"# faceted cylinder, {facets} facets, written by mi_ellipse.bench.meshes"]
     for z in (0.0, 1.0):
         for j in range(facets + 1):  # j = facets duplicates j = 0 with u = 1
             # Start at angle pi, the projection's seam (u = 0 there).
@@ -44,5 +44,5 @@ def write_cylinder(path: Path, facets: int = 24) -> Path:
 
 
 if __name__ == "__main__":
-    out = Path(__file__).resolve().parent.parent / "scenes" / "meshes" / "cylinder24.obj"
+    out = Path(__file__).resolve().parents[2] / "scenes" / "meshes" / "cylinder24.obj"
     print(write_cylinder(out))

@@ -1,6 +1,6 @@
 """What the analytic projection Jacobian buys (issue 7), on scenes/cylinder.xml.
 
-    python -m mi_ellipse.bench_projection [--ref-spp 2048] [--out docs/projection.md]
+    python -m mi_ellipse.bench.projection_bench [--ref-spp 2048] [--out docs/projection.md]
 
 The scene is a coarse cylinder mesh (24 flat facets) with a fine checker. Two
 parametrisations of the same texture: ``projection=uv`` (the mesh's
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import rmse as _rmse
+from ..metrics import rmse as _rmse
 
 
 def _render(sf, params, spp, seed=0):
@@ -38,7 +38,7 @@ def _render(sf, params, spp, seed=0):
 
 def _reference(sf, params, spp):
     """Jittered bilinear supersampling, accumulated in passes of <= 256 spp."""
-    from .bench_integrator import accumulate
+    from .integrator_bench import accumulate
     p = dict(params, filter_type="bilinear")
     return accumulate(lambda n, seed: _render(sf, p, n, seed), spp)
 
@@ -47,8 +47,8 @@ def _lookup_cost(sf, params, lanes, runs):
     """Seconds per 10^6 EWA lookups at the scene's primary hits."""
     import drjit as dr
     import mitsuba as mi
-    from .bench_filter import median_eval_time, primary_hits
-    from .plugins.ellipse_path import footprint_textures
+    from .filter_bench import median_eval_time, primary_hits
+    from ..plugins.ellipse_path import footprint_textures
     from .scenes import load_scene
     scene = load_scene(sf, params)
     si = primary_hits(scene)
@@ -62,7 +62,7 @@ def _lookup_cost(sf, params, lanes, runs):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default=str(Path(__file__).resolve().parent.parent
+    ap.add_argument("--scene", default=str(Path(__file__).resolve().parents[2]
                                            / "scenes" / "cylinder.xml"))
     ap.add_argument("--ref-spp", type=int, default=2048)
     ap.add_argument("--lanes", type=int, default=1_000_000)
@@ -74,12 +74,12 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     import mi_ellipse
     mi_ellipse.register()
-    from .metrics import equal_error
+    from ..metrics import equal_error
     from .scenes import SceneFile
 
     sf = SceneFile.read(Path(args.scene))
     lines = ["# Analytic cylinder projection vs the mesh's interpolated uv", "",
-             f"`python -m mi_ellipse.bench_projection --ref-spp {args.ref_spp}` on "
+             f"`python -m mi_ellipse.bench.projection_bench --ref-spp {args.ref_spp}` on "
              f"`scenes/cylinder.xml` (24-facet mesh), llvm_ad_rgb, 2 cores.", "",
              "| projection | EWA 1 spp RMSE | bilinear 1 / 4 / 16 / 64 spp RMSE "
              "| bilinear spp to match EWA | EWA ns / lookup |", "|---|---|---|---|---|"]

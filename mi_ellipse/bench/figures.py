@@ -7,8 +7,8 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Optional, Sequence
 
-from .metrics import pareto_front
-from .pictures import Panel, _plt, _save, crops, error_maps, side_by_side  # noqa: F401
+from ..metrics import pareto_front
+from ..pictures import Panel, _plt, _save, crops, error_maps, side_by_side  # noqa: F401
 
 __all__ = ["side_by_side", "crops", "error_maps", "accuracy_vs_time", "error_vs_spp",
            "series_label"]

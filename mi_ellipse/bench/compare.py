@@ -10,7 +10,7 @@ Writes into the output folder
   against the box reference;
 * ``compare.md`` / ``compare.json`` — RMSE, FLIP, time per method against both
   references (records as in ``bench.json``); a peer (``--peers oiio:default``,
-  OpenImageIO's TextureSystem, :mod:`mi_ellipse.oiio_peer`) is shown beside
+  OpenImageIO's TextureSystem, :mod:`mi_ellipse.bench.oiio_peer`) is shown beside
   them, its time being that of Python-called lookups (not comparable);
 * ``<method>.png`` / ``reference_box.exr`` — the images themselves.
 """
@@ -22,9 +22,9 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .bench import (PEER_METHOD, PEER_TIMING, Method, _gaussian_of, _settings_of, measure,
+from .accuracy import (PEER_METHOD, PEER_TIMING, Method, _gaussian_of, _settings_of, measure,
                     measure_peer, peer_fields, peer_runs, release_scenes, scene_for)
-from .metrics import flip_map
+from ..metrics import flip_map
 from .reference import BOX, ReferenceSpec, film_name, get_reference
 from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
 
@@ -58,10 +58,10 @@ def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
     without ellipse_bitmap) at ``spp``, the ``builtin`` baselines and the
     ``peers`` (``oiio:default``); write the figures and tables; return the
     records. ``scene_path`` is a file or a :class:`SceneFile` (e.g. one
-    :func:`mi_ellipse.scenes.upgraded`)."""
+    :func:`mi_ellipse.bench.scenes.upgraded`)."""
     from tqdm import tqdm
-    from .pictures import crops, error_maps, side_by_side
-    from .images import write_exr, write_png
+    from ..pictures import crops, error_maps, side_by_side
+    from ..images import write_exr, write_png
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

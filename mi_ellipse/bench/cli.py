@@ -232,11 +232,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="OpenEXR compression: none, zip, zips, piz, ... (default: zip)")
 
     p = sub.add_parser("selftest", help="randomized stability check of the filters",
-                       description="Run the compact stability suite (mi_ellipse.selftest): "
+                       description="Run the compact stability suite (mi_ellipse.bench.selftest): "
                                    "random and adversarial lookups in every filter type; "
                                    "print cases, failures and loop counts.")
     p.add_argument("--lookups", type=_positive_int, default=None, metavar="N",
-                   help="random lookups in all (default: mi_ellipse.selftest's)")
+                   help="random lookups in all (default: mi_ellipse.bench.selftest's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variant", default=DEFAULT_VARIANT)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -268,7 +268,7 @@ def _scene_params(scene_path: Path, defines):
 
 def _cmd_render(args) -> int:
     from .scenes import load_scene
-    from .images import write_image
+    from ..images import write_image
     if args.output.suffix.lower() not in (".exr", ".png"):
         raise CLIError(f"output '{args.output}' must end in .exr or .png")
     sf, params = _scene_params(args.scene, args.defines)
@@ -304,7 +304,7 @@ def _cmd_compare(args) -> int:
     from .compare import DEFAULT_BUILTIN, run_compare
     from .reference import ReferenceSpec
     from .scenes import SceneFile, upgraded
-    from .upgrade import UpgradeWarning
+    from ..upgrade import UpgradeWarning
     sf = SceneFile.read(args.scene)
     if args.upgrade and not sf.uses_ellipse:
         with warnings.catch_warnings(record=True) as caught:
@@ -336,7 +336,7 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_bench(args, argv) -> int:
-    from .bench import FULL, QUICK, parse_method, run_bench
+    from .accuracy import FULL, QUICK, parse_method, run_bench
     from .scenes import SceneFile, repo_scene
     plan = QUICK if args.quick else FULL
     scenes = args.scenes or [repo_scene(s) for s in plan.scenes]
@@ -366,7 +366,7 @@ def _cmd_bench(args, argv) -> int:
 
 
 def _cmd_upgrade(args) -> int:
-    from .upgrade import UpgradeWarning, upgrade_file
+    from ..upgrade import UpgradeWarning, upgrade_file
     if args.output.suffix.lower() != ".xml":
         raise CLIError(f"output '{args.output}' must end in .xml")
     with warnings.catch_warnings(record=True) as caught:
@@ -400,7 +400,7 @@ def _one_line(e: BaseException, scene: Optional[Path] = None) -> str:
     ``scene`` without a line (its lines are not the file's). Other errors:
     ``Type: message`` of the innermost cause, traceback removed.
     """
-    from .bench import root_message
+    from .accuracy import root_message
     text = str(e)
     m = None
     for pattern in (_PLUGIN_FAILED, _LOAD_FAILED):
@@ -434,8 +434,8 @@ def _cmd_textures(args) -> int:
 
 def _cmd_maketx(args) -> int:
     import mitsuba as mi
-    from .mipmap_exr import write_mipmap
-    from .pyramid import build_levels, load_texels
+    from ..mipmap_exr import write_mipmap
+    from ..pyramid import build_levels, load_texels
     if args.output.suffix.lower() != ".exr":
         raise CLIError(f"output '{args.output}' must end in .exr")
     if not args.input.is_file():

@@ -1,6 +1,6 @@
 """Per-lookup cost and pyramid error of the filters (issue 3).
 
-    python -m mi_ellipse.bench_filter [--lanes 1000000] [--runs 5] [--out docs/filter_bench.md]
+    python -m mi_ellipse.bench.filter_bench [--lanes 1000000] [--runs 5] [--out docs/filter_bench.md]
 
 Part 1, throughput: 10^6 lookups whose (uv, duv_dx, duv_dy) come from the
 pixels of a checkerboard plane running to the horizon (camera ray
@@ -195,7 +195,7 @@ def main(argv=None):
     mi_ellipse.register()
 
     lines = ["# Filter cost and pyramid error\n",
-             f"`python -m mi_ellipse.bench_filter --lanes {args.lanes} --runs {args.runs}`"
+             f"`python -m mi_ellipse.bench.filter_bench --lanes {args.lanes} --runs {args.runs}`"
              f" (llvm_ad_rgb; median of {args.runs} interleaved rounds after a warm-up round)\n",
              "| method | ms / 10^6 lookups | spread | × bitmap bilinear | texels mean | p99 | max "
              "| ns / texel | per texel vs bitmap bilinear |",

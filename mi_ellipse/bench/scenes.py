@@ -23,7 +23,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .upgrade import rebase_filenames, upgrade_tree
+from ..upgrade import rebase_filenames, upgrade_tree
 
 __all__ = [
     "ELLIPSE_TEXTURE", "ELLIPSE_INTEGRATOR", "BUILTIN_FILTERS", "ELLIPSE_FILTERS",
@@ -49,7 +49,7 @@ class SceneError(ValueError):
 
 def repo_scene(name: str) -> Path:
     """Path of ``scenes/<name>`` in the repository this package lives in."""
-    return Path(__file__).resolve().parent.parent / "scenes" / name
+    return Path(__file__).resolve().parents[2] / "scenes" / name
 
 
 @dataclass
@@ -254,7 +254,7 @@ def supersampled(scene: SceneFile, params: Mapping[str, str], k: int) -> SceneFi
 
     Averaging each k×k block of its image gives the box-filtered image of the
     original film; other pixel kernels are sums over blocks with weights
-    (see :mod:`mi_ellipse.reference`).
+    (see :mod:`mi_ellipse.bench.reference`).
     """
     width, height = scene.film_size(params)
     out = SceneFile(path=scene.path, tree=copy.deepcopy(scene.tree), name=scene.name,

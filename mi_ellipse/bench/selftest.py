@@ -3,7 +3,7 @@
 A compact, randomised version of ``tests/test_stability.py`` that needs no
 test framework, so any installation can check itself::
 
-    python -m mi_ellipse.selftest [--lookups N] [--seed S] [--variant V] [--json]
+    python -m mi_ellipse.bench.selftest [--lookups N] [--seed S] [--variant V] [--json]
 
 It evaluates every filter type, and ``ewa`` with film kernels
 (``kernel=film``, :data:`FILM_FILTERS`), on adversarial textures (1x1, 1x7,
@@ -38,7 +38,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .pyramid import LUMINANCE
+from ..pyramid import LUMINANCE
 
 __all__ = ["SPECIAL_VALUES", "NEAR_OVERFLOW", "TINY_VALUES", "TEXTURES", "FILM_FILTERS",
            "adversarial_lookups", "near_overflow_jacobians", "documented_bound", "film_loop_bound",
@@ -271,7 +271,7 @@ def film_texture(data: np.ndarray, name: str, strata: Tuple[int, int] = (1, 1), 
     ``strata`` = (nx, ny) strata, set as ``ellipse_path`` sets it for a
     render."""
     import mitsuba as mi
-    from .film_kernel import film_kernel
+    from ..film_kernel import film_kernel
     tex = mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(data), filter_type="ewa",
                             **kw))
     tex.set_film_kernel(film_kernel(mi.load_dict({"type": name}), *strata))
