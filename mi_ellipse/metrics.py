@@ -71,6 +71,11 @@ def flip_map(test: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return _flip(test, ref)[0]
 
 
+def flip_and_map(test: np.ndarray, ref: np.ndarray):
+    """(:func:`flip_map`, :func:`flip`) from one evaluation."""
+    return _flip(test, ref)
+
+
 def pareto_front(seconds: Sequence[float], errors: Sequence[float]) -> list:
     """Indices of the non-dominated points, fastest first.
 

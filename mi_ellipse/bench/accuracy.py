@@ -45,14 +45,15 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..metrics import equal_error, flip, pareto_front, rmse
+from ..metrics import equal_error, flip, flip_and_map, pareto_front, rmse
+from .figures import settings_text
 from .reference import BOX, ReferenceSpec, film_name, gaussian_name, get_reference
 from .oiio_peer import METHOD as PEER_METHOD
 from .scenes import (BUILTIN_FILTERS, ELLIPSE_FILTERS, ELLIPSE_TEXTURE, SceneError, SceneFile,
                      load_scene, plugins_available, release_scenes, render_timed)
 
-__all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "run_bench", "root_message",
-           "release_scenes", "SETTING_KEYS"]
+__all__ = ["Method", "Plan", "QUICK", "FULL", "parse_method", "measure", "score_records",
+           "run_bench", "root_message", "release_scenes", "SETTING_KEYS"]
 
 #: The ellipse_bitmap settings the benchmark varies (scene ``<default>`` names).
 SETTING_KEYS = ("radius", "max_eccentricity", "max_minor_texels")
@@ -206,14 +207,15 @@ def scene_for(scene: SceneFile, method: Method, params: Mapping[str, str]
 
 
 def measure(mi_scene, spp: int, refs: Mapping[str, np.ndarray], repeats: int = REPEATS,
-            mask: Optional[np.ndarray] = None
+            mask: Optional[np.ndarray] = None, flip_maps: Optional[dict] = None
             ) -> Tuple[Dict[str, Tuple[float, float, Optional[float]]], float,
                        Tuple[float, float], np.ndarray]:
     """Time ``repeats`` renders (after a warm-up) and score them against ``refs``.
 
     Returns ({reference: (rmse, flip, rmse on the ``mask`` pixels or None)}
     averaged over the renders, median seconds, (min, max) seconds, the first
-    image).
+    image). A ``flip_maps`` dict receives the first image's FLIP map per
+    reference (the one the mean FLIP came from: compare's heat maps).
     """
     images, times = render_timed(mi_scene, spp, seeds=list(range(1, repeats + 1)))
     scores = {}
@@ -225,7 +227,10 @@ def measure(mi_scene, spp: int, refs: Mapping[str, np.ndarray], repeats: int = R
             else:
                 masked = (rmse(img[mask], ref[mask]) if mask is not None and mask.any()
                           else None)
-                per.append((rmse(img, ref), flip(img, ref), masked))
+                fmap, fmean = flip_and_map(img, ref)
+                if k == 0 and flip_maps is not None:
+                    flip_maps[name] = fmap
+                per.append((rmse(img, ref), fmean, masked))
         scores[name] = (float(np.mean([p[0] for p in per])), float(np.mean([p[1] for p in per])),
                         None if per[0][2] is None else float(np.mean([p[2] for p in per])))
     return scores, statistics.median(times), (min(times), max(times)), images[0]
@@ -262,6 +267,17 @@ def texture_only_mask(scene: SceneFile, params: Mapping[str, str], margin: float
     del sc
     release_scenes()
     return ok
+
+
+def score_records(common: Mapping[str, object], spp: int, scores: Mapping[str, tuple],
+                  extra: Mapping[str, object]) -> List[dict]:
+    """The records of one measured run, one per reference: ``common``
+    (scene, film, method, settings), ``spp``, the scores (rmse, flip[,
+    rmse_texture]) and ``extra`` (timings). The one place of the record's
+    fields (bench.json, compare.json)."""
+    return [{**common, "spp": spp, "rmse": sc[0], "flip": sc[1],
+             "rmse_texture": sc[2] if len(sc) > 2 else None, "reference": name, **extra}
+            for name, sc in scores.items()]
 
 
 #: How the peer's ``seconds`` are to be read (a field of its records).
@@ -409,21 +425,15 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
                 try:
                     if method.peer:
                         scores, res = measure_peer(sf, p, refs, cache_dir)
-                        for ref_name, (e, f) in scores.items():
-                            records.append({**common, "spp": 1, "rmse": e, "flip": f,
-                                            "rmse_texture": None, "reference": ref_name,
-                                            **peer_fields(res)})
+                        records += score_records(common, 1, scores, peer_fields(res))
                         bar.update(1)
                         release_scenes()
                         continue
                     mi_scene = load_scene(target, tp)
                     for spp in spps:
                         scores, sec, spread, _ = measure(mi_scene, spp, refs, mask=mask)
-                        for ref_name, (e, f, et) in scores.items():
-                            records.append({**common, "spp": spp, "seconds": sec, "rmse": e,
-                                            "flip": f, "rmse_texture": et,
-                                            "reference": ref_name,
-                                            "seconds_spread": list(spread)})
+                        records += score_records(common, spp, scores,
+                                                 {"seconds": sec, "seconds_spread": list(spread)})
                         bar.update(1)
                 except Exception as e:  # one broken method must not lose the others
                     notes.append(f"{sf.name} ({film} film): {method.name} "
@@ -470,11 +480,6 @@ def _machine() -> str:
         pass
     n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return f"{cpu}, {n} cores"
-
-
-def fmt_setting(k: str, v) -> str:
-    """``k=v`` of a record's setting (floats as %g, strings as they are)."""
-    return f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
 
 
 def _fmt_s(s: float) -> str:
@@ -575,10 +580,9 @@ def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: 
                                     checks=film == "box")
             best = _best_ewa(records, scene, ref)
             if best is not None and best["settings"] != dict(defaults):
-                diff = {k: v for k, v in best["settings"].items() if defaults.get(k) != v}
                 sb = equal_error_summary(records, scene, best["settings"], film)
                 lines += ["", "Most accurate EWA setting measured at 1 spp ("
-                          + ", ".join(fmt_setting(k, v) for k, v in diff.items()) + "):"]
+                          + settings_text(best["settings"], defaults) + "):"]
                 lines += _summary_lines(records, scene, sb, best["settings"], checks=False)
             lines += ["", f"| method | settings | spp | time [min–max] | RMSE | RMSE texture-only "
                           f"| FLIP | RMSE gauss | FLIP gauss | gaussian reference |",
@@ -592,8 +596,7 @@ def bench_markdown(records, ref_info, notes, plan: Plan, command: str, elapsed: 
                      and x["settings"] == r["settings"] and x["spp"] == r["spp"]
                      and x["reference"].startswith("gaussian")]
                 g = g[0] if g else None
-                diff = {k: v for k, v in r["settings"].items() if defaults.get(k) != v}
-                sets = ", ".join(fmt_setting(k, v) for k, v in diff.items()) or (
+                sets = settings_text(r["settings"], defaults) or (
                     "defaults" if r["settings"] else "")
                 star = " ★" if id(r) in front else ""
                 lo, hi = r.get("seconds_spread", [r["seconds"]] * 2)

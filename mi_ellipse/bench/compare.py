@@ -23,7 +23,8 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from .accuracy import (PEER_METHOD, PEER_TIMING, Method, _gaussian_of, _settings_of, measure,
-                    measure_peer, peer_fields, peer_runs, release_scenes, scene_for)
+                       measure_peer, peer_fields, peer_runs, release_scenes, scene_for,
+                       score_records)
 from ..metrics import flip_map
 from .reference import BOX, ReferenceSpec, film_name, get_reference
 from .scenes import ELLIPSE_TEXTURE, SceneError, SceneFile, load_scene, plugins_available
@@ -99,18 +100,19 @@ def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
             scores, res = measure_peer(sf, p, refs, cache_dir)
             img, extra = res.image, peer_fields(res)
             sec = extra["seconds"]
+            fmap = flip_map(img, box)
         else:
             target, tp = scene_for(sf, method, p)
             mi_scene = load_scene(target, tp)
-            scores, sec, spread, img = measure(mi_scene, n, refs)
+            maps = {}
+            scores, sec, spread, img = measure(mi_scene, n, refs, flip_maps=maps)
+            fmap = maps[main]  # (measure's own: not computed again for the figure)
             del mi_scene
             extra = {"seconds": sec, "seconds_spread": list(spread)}
         release_scenes()
-        for ref_name, sc in scores.items():
-            records.append({"scene": sf.name, "film": film, "method": method.name,
-                            "settings": settings, "spp": n, "rmse": sc[0], "flip": sc[1],
-                            "reference": ref_name, **extra})
-        images.append((method, n, img, scores[main][:2], sec))
+        records += score_records({"scene": sf.name, "film": film, "method": method.name,
+                                  "settings": settings}, n, scores, extra)
+        images.append((method, n, img, scores[main][:2], sec, fmap))
         write_png(out_dir / f"{method.name.replace(':', '_')}_{n}spp.png", img)
         bar.update(1)
     bar.close()
@@ -120,21 +122,20 @@ def run_compare(scene_path, out_dir: Path, filters: Sequence[str], spp: int = 1,
     write_png(out_dir / "reference_box.png" if film == "box" else
               out_dir / f"reference_{film}.png", box)
     labels = [f"{m.name} · {n} spp\nRMSE {e:.4f} · FLIP {f:.3f} · {sec * 1e3:.1f} ms"
-              + (" (Python lookups)" if m.peer else "") for m, n, _, (e, f), sec in images]
+              + (" (Python lookups)" if m.peer else "") for m, n, _, (e, f), sec, _ in images]
     ref_label = f"reference ({film} film, {ref.spp} spp)"
-    panels = [(ref_label, box)] + [(lab, img) for lab, (_, _, img, _, _) in zip(labels, images)]
+    panels = [(ref_label, box)] + [(lab, im[2]) for lab, im in zip(labels, images)]
     title = f"{sf.name}: " + ", ".join(f"{k}={v}" for k, v in p.items()) if p else sf.name
     side_by_side(panels, out_dir / "compare.png", title=title)
 
-    err2 = sum(((img - box) ** 2).mean(axis=2) for _, _, img, _, _ in images)
+    err2 = sum(((im[2] - box) ** 2).mean(axis=2) for im in images)
     H, W = box.shape[:2]
     rect = crop or hardest_window(err2, max(8, W // 4), max(8, H // 6))
     crops(panels, rect, out_dir / "crops.png",
           title=f"{sf.name}: {'given' if crop else 'hardest'} region (x, y, w, h) = {rect}")
 
-    abs_maps = [(lab, np.abs(img - box).mean(axis=2)) for lab, (_, _, img, _, _)
-                in zip(labels, images)]
-    flip_maps = [(lab, flip_map(img, box)) for lab, (_, _, img, _, _) in zip(labels, images)]
+    abs_maps = [(lab, np.abs(im[2] - box).mean(axis=2)) for lab, im in zip(labels, images)]
+    flip_maps = [(lab, im[5]) for lab, im in zip(labels, images)]
     vmax = float(np.percentile(np.concatenate([m.ravel() for _, m in abs_maps]), 99.5)) or 1.0
     error_maps([(f"|error| vs {film} film reference", abs_maps, vmax),
                 (f"FLIP vs {film} film reference", flip_maps, 1.0)], out_dir / "errors.png",

@@ -14,14 +14,19 @@ __all__ = ["side_by_side", "crops", "error_maps", "accuracy_vs_time", "error_vs_
            "series_label"]
 
 
+def settings_text(settings: dict, defaults: Optional[dict] = None) -> str:
+    """The settings that differ from ``defaults``, as ``k=v, ...`` (floats
+    as %g, strings as they are); "" when none do. The one place of the
+    label rule (the plots' legends, bench.md's tables)."""
+    diff = {k: v for k, v in settings.items() if defaults is None or defaults.get(k) != v}
+    return ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
+                     for k, v in diff.items())
+
+
 def series_label(rec: dict, defaults: Optional[dict] = None) -> str:
     """``method`` plus the settings that differ from ``defaults``."""
-    diff = {k: v for k, v in rec.get("settings", {}).items()
-            if defaults is None or defaults.get(k) != v}
-    if not diff:
-        return rec["method"]
-    fmt = lambda k, v: f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
-    return rec["method"] + " (" + ", ".join(fmt(k, v) for k, v in diff.items()) + ")"
+    text = settings_text(rec.get("settings", {}), defaults)
+    return f"{rec['method']} ({text})" if text else rec["method"]
 
 
 def accuracy_vs_time(records: Sequence[dict], path: Path, defaults: Optional[dict] = None,
