@@ -502,8 +502,8 @@ def equal_error_summary(records: Sequence[dict], scene: str, settings: Mapping[s
     ``key`` (``rmse`` or ``rmse_texture``)."""
     records = _film_records(records, film)
     ref = film_name(film)
-    ewa = [r for r in _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1,
-                            reference=ref) if r["settings"] == dict(settings)]
+    ewa = _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1, reference=ref,
+                settings=dict(settings))
     bil = sorted(_pick(records, scene=scene, method="bitmap:bilinear", reference=ref),
                  key=lambda r: r["spp"])
     if not ewa or not bil or any(r.get(key) is None for r in ewa[:1] + bil):
@@ -625,19 +625,18 @@ def film_summary(records, scene: str, film: str, defaults: Mapping[str, float]) 
     ref = film_name(film)
     ewa = f"{ELLIPSE_TEXTURE}:ewa"
     out = {"scene": scene, "film": film}
+    recs = _pick(recs, scene=scene, reference=ref)
+    bil = sorted(_pick(recs, method="bitmap:bilinear"), key=lambda r: r["spp"])
+    # (anisotropic keeps its GPU radius: the scene's other settings)
+    no_radius = {k: v for k, v in defaults.items() if k != "radius"}
+    rows = {
+        "ewa": _pick(recs, method=ewa, spp=1, settings=dict(defaults)),
+        "ewa_gaussian": _pick(recs, method=ewa, spp=1, settings={**defaults, "kernel": "gaussian"}),
+        "anisotropic": [r for r in _pick(recs, method=f"{ELLIPSE_TEXTURE}:anisotropic", spp=1)
+                        if {k: v for k, v in r["settings"].items() if k != "radius"} == no_radius],
+    }
+    sweep = sorted(_pick(recs, method=ewa, settings=dict(defaults)), key=lambda r: r["spp"])
     for key in ("rmse", "rmse_texture"):
-        bil = sorted(_pick(recs, scene=scene, method="bitmap:bilinear", reference=ref),
-                     key=lambda r: r["spp"])
-        rows = {
-            "ewa": [r for r in _pick(recs, scene=scene, method=ewa, spp=1, reference=ref)
-                    if r["settings"] == dict(defaults)],
-            "ewa_gaussian": [r for r in _pick(recs, scene=scene, method=ewa, spp=1,
-                                              reference=ref)
-                             if r["settings"] == {**defaults, "kernel": "gaussian"}],
-            "anisotropic": [r for r in _pick(recs, scene=scene,
-                                             method=f"{ELLIPSE_TEXTURE}:anisotropic",
-                                             spp=1, reference=ref)],
-        }
         for name, rs in rows.items():
             if not rs or rs[0].get(key) is None or not bil or bil[0].get(key) is None:
                 continue
@@ -646,8 +645,6 @@ def film_summary(records, scene: str, film: str, defaults: Mapping[str, float]) 
             out[f"{name}_{key}"] = rs[0][key]
             out[f"{name}_{key}_spp"] = eq["spp"]
             out[f"{name}_{key}_status"] = eq["status"]
-        sweep = sorted((r for r in _pick(recs, scene=scene, method=ewa, reference=ref)
-                        if r["settings"] == dict(defaults)), key=lambda r: r["spp"])
         out[f"sweep_{key}"] = [(r["spp"], r[key]) for r in sweep if r.get(key) is not None]
     return out
 
@@ -691,7 +688,7 @@ def film_summary_lines(records, defaults_by_scene) -> List[str]:
                 errs = [e for _, e in sm[f"sweep_{key}"]]
                 if len(errs) > 1:
                     worst = max(b / a for a, b in zip(errs, errs[1:]))
-                    mono.append(("yes" if worst <= 1.0 else f"no (worst step ×{worst:.3f})"))
+                    mono.append(("yes" if worst <= 1.0 else f"no (worst step ×{worst:.4f})"))
             lines.append(f"| {scene} | {film} | " + " | ".join(cells) + " | "
                          + " / ".join(mono) + " |")
             if sm["sweep_rmse"]:
@@ -711,8 +708,8 @@ def film_summary_lines(records, defaults_by_scene) -> List[str]:
 def peer_verdict(records, scene, defaults) -> Optional[dict]:
     """EWA at 1 spp (the scene's settings) against ``oiio:default``, box reference."""
     peer = _pick(records, scene=scene, method=PEER_METHOD, reference=BOX)
-    ewa = [r for r in _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1,
-                            reference=BOX) if r["settings"] == dict(defaults)]
+    ewa = _pick(records, scene=scene, method=f"{ELLIPSE_TEXTURE}:ewa", spp=1, reference=BOX,
+                settings=dict(defaults))
     if not peer or not ewa:
         return None
     return {"ewa": ewa[0]["rmse"], "oiio": peer[0]["rmse"], "ewa_better": ewa[0]["rmse"] <
