@@ -71,16 +71,12 @@ def _register_probe():
 
 
 @pytest.fixture
-def llvm():
-    mi.set_variant("llvm_ad_rgb")
-    mi_ellipse.register()
+def llvm(variant_llvm_ad_rgb):
     _register_probe()
 
 
 @pytest.fixture
-def scalar():
-    mi.set_variant("scalar_rgb")
-    mi_ellipse.register()
+def scalar(variant_scalar_rgb):
     _register_probe()
 
 
@@ -114,9 +110,24 @@ def _partials(img):
 
 def _reference_partials(scene, res):
     """``si.compute_uv_partials`` on the sensor's ray differentials at the
-    pixel centres: (duv_dx, duv_dy, valid)."""
+    pixel centres: (duv_dx, duv_dy, valid); in scalar variants one ray at a
+    time."""
     sensor = scene.sensors()[0]
     W, H = res
+    if not dr.is_jit_v(mi.Float):
+        out = np.zeros((2, H, W, 2))
+        valid = np.zeros((H, W), bool)
+        for j in range(H):
+            for i in range(W):
+                ray, _ = sensor.sample_ray_differential(
+                    0.0, 0.0, mi.Point2f((i + 0.5) / W, (j + 0.5) / H), mi.Point2f(0.5))
+                si = scene.ray_intersect(ray)
+                if si.is_valid():
+                    si.compute_uv_partials(ray)
+                    out[0, j, i] = si.duv_dx.x, si.duv_dx.y
+                    out[1, j, i] = si.duv_dy.x, si.duv_dy.y
+                    valid[j, i] = True
+        return out[0], out[1], valid
     j, i = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
     pos = mi.Point2f(mi.Float(((i + 0.5) / W).ravel()), mi.Float(((j + 0.5) / H).ravel()))
     ray, _ = sensor.sample_ray_differential(0.0, 0.0, pos, mi.Point2f(0.5))
@@ -327,7 +338,7 @@ def test08_primary_partials_scalar_and_cpp_loop(scalar):
     res = (8, 6)
     scene = _tilted_scene("y", {"offset": 1.0}, res)
     got, seen = _partials(_render(scene))
-    _, ref_y, valid = _reference_partials_scalar(scene, res)
+    _, ref_y, valid = _reference_partials(scene, res)
     assert np.array_equal(seen, valid) and valid.sum() > 10
     assert _rel(got, np.abs(ref_y), valid) < 1e-5
     # sample() with the C++ loop's convention
@@ -342,23 +353,6 @@ def test08_primary_partials_scalar_and_cpp_loop(scalar):
     L, valid_ray, _ = integ.sample(scene, sampler, ray)
     assert valid_ray
     assert abs(L[1] - abs(si.duv_dy.y)) < 1e-5 * abs(si.duv_dy.y)
-
-
-def _reference_partials_scalar(scene, res):
-    sensor = scene.sensors()[0]
-    W, H = res
-    out = np.zeros((H, W, 2))
-    valid = np.zeros((H, W), bool)
-    for j in range(H):
-        for i in range(W):
-            ray, _ = sensor.sample_ray_differential(
-                0.0, 0.0, mi.Point2f((i + 0.5) / W, (j + 0.5) / H), mi.Point2f(0.5))
-            si = scene.ray_intersect(ray)
-            if si.is_valid():
-                si.compute_uv_partials(ray)
-                out[j, i] = si.duv_dy.x, si.duv_dy.y
-                valid[j, i] = True
-    return None, out, valid
 
 
 @pytest.mark.parametrize("tilt,kind", [(0.0, "perspective"), (60.0, "orthographic")])
@@ -620,20 +614,20 @@ def _flat_mirror_checker(filter_type, integrator, res=(48, 32)):
 
 def test17_ewa_in_a_mirror_beats_bilinear_at_16spp(llvm):
     res = (48, 32)
-    ref = _render(_flat_mirror_checker("bilinear", {"type": "path"}, res), spp=512, seed=9)
+    bilinear = _flat_mirror_checker("bilinear", {"type": "path"}, res)  # one scene, loaded once
+    ref = _render(bilinear, spp=512, seed=9)
     # which pixels see the mirror
-    probe = _flat_mirror_checker("bilinear", {"type": "ellipse_path"}, res)
-    sensor = probe.sensors()[0]
+    sensor = bilinear.sensors()[0]
     W, H = res
     j, i = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
     rays, _ = sensor.sample_ray(0.0, 0.0, mi.Point2f(mi.Float(((i + 0.5) / W).ravel()),
                                                      mi.Float(((j + 0.5) / H).ravel())),
                                 mi.Point2f(0.5))
-    si = probe.ray_intersect(rays)
+    si = bilinear.ray_intersect(rays)
     mirror = np.array(si.is_valid() & (si.shape.emitter() == None)).reshape(H, W)  # noqa: E711
     assert mirror.sum() > 150
     ewa = _render(_flat_mirror_checker("ewa", {"type": "ellipse_path"}, res), spp=1)
-    bil = _render(_flat_mirror_checker("bilinear", {"type": "path"}, res), spp=16, seed=1)
+    bil = _render(bilinear, spp=16, seed=1)
     rmse = lambda x: math.sqrt(np.mean((x - ref)[mirror] ** 2))
     assert rmse(ewa) < rmse(bil), (rmse(ewa), rmse(bil))
 
