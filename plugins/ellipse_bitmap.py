@@ -147,11 +147,14 @@ def _define_class():
              render loop) it is ``gaussian``: mental ray's circle of
              ``radius`` pixels with ``alpha``, the seed's filter. ``radius``
              and ``alpha`` shape only the Gaussian. Measured
-             (``mi-ellipse bench --quick``, plane, 1 spp, each film against
-             its own 4096-spp reference): box film RMSE 0.0137 (film kernel)
-             vs 0.0260 (gaussian), gaussian film 0.0094 vs 0.0233; bilinear
-             + ``path`` needs more than 256 spp for the first, 114 and 44
-             for the second. (Default: ``film``)
+             (``mi-ellipse bench``, 1 spp, each film against its own
+             16384-spp reference): on the plane, box film RMSE 0.0137 (film
+             kernel) vs 0.0258 (gaussian), gaussian film 0.0092 vs 0.0233;
+             bitmap bilinear + ``path`` needs more than 256 spp for the
+             first, 115 and 44 for the second. ``film`` has the lower error
+             on every bench scene and film, and suits every film (it is the
+             film's); ``gaussian`` is mental ray's, and what a user who sets
+             footprints by hand gets. (Default: ``film``)
          * - radius
            - |float|
            - Radius in pixels of the circle around the sampling location that
