@@ -25,6 +25,8 @@ import functools
 import math
 import os
 
+from typing import Optional
+
 import numpy as np
 
 from .images import linear_to_srgb
@@ -41,12 +43,23 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 
+class TexelSource(str):
+    """A short description of where texels came from (a ``str``), with the
+    resolved ``path`` of a file (None otherwise) and the validated
+    ``format``: what a mip-mapped EXR reader needs next, resolved once."""
+
+    def __new__(cls, desc: str, path: Optional[str] = None, fmt: str = "auto"):
+        obj = str.__new__(cls, desc)
+        obj.path, obj.format = path, fmt
+        return obj
+
+
 def load_texels(props, name: str = "ellipse_bitmap"):
     """Read ``filename`` / ``bitmap`` / ``data`` from plugin properties.
 
     Returns ``(texels, source)``: a float32 array of shape (H, W, C), C in
-    {1, 3}, in linear space unless ``raw``, and a short description of the
-    source. Raises ``ValueError`` naming the parameter on bad input.
+    {1, 3}, in linear space unless ``raw``, and a :class:`TexelSource`.
+    Raises ``ValueError`` naming the parameter on bad input.
     """
     import mitsuba as mi
 
@@ -110,7 +123,8 @@ def load_texels(props, name: str = "ellipse_bitmap"):
         q = texels if raw else linear_to_srgb(texels)  # (clipped to [0, 1])
         q = np.floor(np.clip(q, 0, 1) * 255 + 0.5) / 255
         texels = (q if raw else srgb_to_linear(q)).astype(np.float32)
-    return np.ascontiguousarray(texels, dtype=np.float32), desc
+    path = resolved if source == "filename" else None
+    return np.ascontiguousarray(texels, dtype=np.float32), TexelSource(desc, path, fmt)
 
 
 def _decode_bitmap(bitmap, raw: bool, name: str):

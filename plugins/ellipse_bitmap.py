@@ -293,10 +293,9 @@ def _define_class():
             self.film_kernel = None   # set by the integrator for a render (kernel=film)
             texels, self.source = load_texels(props, name)
             # A mip-mapped EXR's own levels (mi_ellipse.mipmap_exr), else None.
-            levels = texture_levels(str(mi.file_resolver().resolve(str(props['filename']))),
-                                    texels, name, lambda m: mi.Log(mi.LogLevel.Warn, m),
-                                    str(props.get('format', 'auto'))) \
-                if 'filename' in props else None
+            levels = texture_levels(self.source.path, texels, name,
+                                    lambda m: mi.Log(mi.LogLevel.Warn, m), self.source.format) \
+                if self.source.path is not None else None
             self.levels_from_file = levels is not None
             self.projection = choice(props, "projection", "uv", PROJECTIONS, name)
             if "projection_transform" in props:
