@@ -356,10 +356,11 @@ def peer_runs(scene: SceneFile, only: Optional[Sequence[Method]] = None) -> Tupl
     return ([], reason) if reason else ([(Method(PEER_METHOD), (1,))], "")
 
 
-def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping[str, str] = {},
+def run_bench(out_dir: Path, plan: Plan, scenes: Sequence, params: Mapping[str, str] = {},
               methods: Optional[Sequence[Method]] = None, cache_dir: Optional[Path] = None,
               progress: bool = True, command: str = "", log=print) -> List[dict]:
-    """Run ``plan`` on ``scenes``; write bench.json, bench.md, accuracy_vs_time.png."""
+    """Run ``plan`` on ``scenes`` (paths or parsed :class:`SceneFile`); write
+    bench.json, bench.md, accuracy_vs_time.png and error_vs_spp.png."""
     import mitsuba as mi
     from tqdm import tqdm
     from .figures import accuracy_vs_time, error_vs_spp
@@ -370,7 +371,7 @@ def run_bench(out_dir: Path, plan: Plan, scenes: Sequence[Path], params: Mapping
     records: List[dict] = []
     notes: List[str] = []
     ref_info: List[dict] = []
-    scene_files = [SceneFile.read(p) for p in scenes]
+    scene_files = [p if isinstance(p, SceneFile) else SceneFile.read(p) for p in scenes]
     todo = []
     for sf in scene_files:
         p = sf.params(params)

@@ -339,14 +339,13 @@ def _cmd_bench(args, argv) -> int:
     from .accuracy import FULL, QUICK, parse_method, run_bench
     from .scenes import SceneFile, repo_scene
     plan = QUICK if args.quick else FULL
-    scenes = args.scenes or [repo_scene(s) for s in plan.scenes]
-    for s in scenes:
-        SceneFile.read(s)  # fail early on a bad path
+    # Each scene read once (a bad path fails here), then handed on parsed.
+    scenes = [SceneFile.read(s) for s in (args.scenes or [repo_scene(s) for s in plan.scenes])]
     params = {}
     if args.defines:
         if len(scenes) > 1:
             raise CLIError("-D applies to one scene; give a single --scene with it")
-        params = _scene_params(scenes[0], args.defines)[1]
+        params = scenes[0].params(dict(args.defines))
     methods = None
     if args.methods:
         try:
