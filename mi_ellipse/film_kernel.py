@@ -286,11 +286,16 @@ class FilmKernel:
     def __init__(self, x: AxisTable, y: AxisTable, name: str, strata=(1, 1)):
         self.tables = (x, y)
         self.strata = tuple(int(v) for v in strata)
-        # The strata's own aspect (nx / ny >= 1): footprints are clamped to
-        # max_eccentricity relative to it, so a 2x1 stratum's footprint is
-        # clamped as the pixel's would be (measured: with the plain clamp,
-        # 2 and 3 spp were 3-4% worse than 1 spp on the plane).
+        # The strata's own aspect (nx / ny >= 1) and what the lookups scale
+        # max_eccentricity by: at least the aspect (a 2x1 stratum's footprint
+        # is then clamped as the pixel's would be; with the plain clamp 2
+        # and 3 spp were 3-4% worse than 1 spp on the plane), and sqrt(spp),
+        # the strata's size against the pixel's (with the aspect alone 2x2
+        # strata were clamped harder than 3x1 and 4 spp lost to 3 by 10% on
+        # the plane's texture-only pixels; measured with both, 1, 2, 3, 4, 8,
+        # 16 spp: 0.0109, 0.0062, 0.0052, 0.0043, 0.0042, 0.0039).
         self.aspect = max(self.strata) / min(self.strata)
+        self.eccentricity_scale = max(self.aspect, math.sqrt(self.strata[0] * self.strata[1]))
         self.name = name
         self.flat = np.concatenate([x.values.ravel(), y.values.ravel()]).astype(np.float32)
         self.y_offset = x.values.size

@@ -735,7 +735,7 @@ class Lookups:
         valid = e.valid & _not(huge) & (e.minor * 0.0 == 0.0)
         e = Ellipse(dr.select(valid, e.major, 1.0), dr.select(valid, e.minor, 1.0),
                     e.cos, e.sin, valid, huge)
-        e = clamp_eccentricity(e, max_ecc * kernel.aspect)
+        e = clamp_eccentricity(e, max_ecc * kernel.eccentricity_scale)
         ua = mi.Vector2f(dr.select(valid, a, mi.Vector2f(1.0, 0.0)))
         ub = mi.Vector2f(dr.select(valid, b, mi.Vector2f(0.0, 1.0)))
         fwd, inv = clamped_maps(ua, ub, e)

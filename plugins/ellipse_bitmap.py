@@ -218,9 +218,11 @@ def _define_class():
         the texel, not point-sampled. The support, a parallelogram of
         half-widths Rx, Ry (the kernel's, plus that blur; Rx = 2.5 + 0.4 for
         the gaussian film at 1 spp, 0.5 + 0.4 for a box) is visited by spans
-        as above; the eccentricity clamp is relative to the strata's aspect.
+        as above; ``max_eccentricity`` is scaled by a = max(nx / ny,
+        sqrt(nx ny)) for nx x ny strata (a stratum's footprint is clamped as
+        its pixel's would be, and finer strata may be thinner).
         Per level at most about 64 Rx Ry a e m^2 + 8 (Rx + Ry) a e m + 1
-        texels (a = nx / ny of the strata): the level's minor singular value
+        texels: the level's minor singular value
         is below 4 m texels per stratum, the major one below 4 e a m
         (``mi_ellipse.bench.selftest.film_loop_bound``, with the slack of
         non-power-of-two pyramids, is what the stability suite checks).

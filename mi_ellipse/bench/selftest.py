@@ -237,7 +237,7 @@ def film_loop_bound(tex) -> float:
     states the same bound). Per level, the kernel's support
     is a parallelogram: the strata box [-rx, rx] x [-ry, ry] mapped by the
     clamped Jacobian J' (singular values s1 <= E s2, E = max_eccentricity x
-    the strata aspect), with r = support + sqrt(6) blur and the blur at most
+    the kernel's eccentricity_scale), with r = support + sqrt(6) blur and the blur at most
     sqrt(1/6) / s2 strata, so r <= support + 1 / s2. Its spans hold at most
     area + 2 (ex + ey) + 1 texels, area = 4 rx ry s1 s2 <= 4 E (s2 Sx + 1)
     (s2 Sy + 1) and ex, ey <= E (s2 (Sx + Sy) + 2). The finer level has s2 <
@@ -247,7 +247,7 @@ def film_loop_bound(tex) -> float:
     kernel = tex.film_kernel
     s = tex.settings
     m, rho = s["max_minor_texels"], _inflation(tex)
-    e = s["max_eccentricity"] * kernel.aspect
+    e = s["max_eccentricity"] * kernel.eccentricity_scale
     sx, sy = (t.support for t in kernel.tables)
     total = 0.0
     for s2 in (4.0 * m, 2.0 * m):
