@@ -33,3 +33,18 @@ def variant_llvm_ad_rgb():
 @pytest.fixture(params=["scalar_rgb", "llvm_ad_rgb"])
 def variants_rgb(request):
     return _set(request.param)
+
+
+@pytest.fixture(autouse=True)
+def _collect_garbage():
+    """Collect reference cycles after every test. Observed: after the
+    stability suite's film-kernel tests (test26, test27), test_upgrade's
+    scenes with an ellipse_bitmap nested in a bumpmap crashed (SIGSEGV in
+    Mitsuba's BumpMap::eval_pdf during the BSDF dispatch of a later render)
+    when Python's cycle collector ran at its own moment; with the collector
+    disabled, or run here between tests, they pass. Suspected: a collection
+    clearing a Python texture that a C++ plugin still holds (not root-caused;
+    see the closing note of issue 13)."""
+    yield
+    import gc
+    gc.collect()
