@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from lookup_utils import evaluate, footprint_info
-from oracles import jacobian
+from oracles import jacobian, wrap_index
 from mi_ellipse.bench.selftest import documented_bound
 
 H, W = 37, 53  # odd, non-power-of-two
@@ -34,16 +34,8 @@ def brute_force_weights(shape, uv, jac, wrap, alpha=2.0, reconstruction=1.0, rad
     q = np.einsum("...i,ij,...j->...", d, S_inv, d)
     wgt = np.where(q < 1, np.exp(-alpha * q) - np.exp(-alpha), 0.0)
 
-    def wrap_index(i, n):
-        if wrap == "repeat":
-            return np.mod(i, n)
-        if wrap == "clamp":
-            return np.clip(i, 0, n - 1)
-        i = np.mod(i, 2 * n)
-        return np.where(i < n, i, 2 * n - 1 - i)
-
     out = np.zeros(shape)
-    np.add.at(out, (wrap_index(Y, h), wrap_index(X, w)), wgt / wgt.sum())
+    np.add.at(out, (wrap_index(Y, h, wrap), wrap_index(X, w, wrap)), wgt / wgt.sum())
     return out
 
 

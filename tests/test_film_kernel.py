@@ -19,6 +19,7 @@ import pytest
 
 from mi_ellipse import film_kernel as fk
 from lookup_utils import evaluate
+from oracles import wrap_index
 
 H, W = 40, 56
 FILTERS = ("box", "tent", "gaussian", "lanczos")
@@ -96,22 +97,13 @@ def _texture(data, wrap="repeat", **kw):
                          "max_minor_texels": 1e4, **kw})
 
 
-def _wrap(i, n, wrap):
-    if wrap == "repeat":
-        return np.mod(i, n)
-    if wrap == "clamp":
-        return np.clip(i, 0, n - 1)
-    i = np.mod(i, 2 * n)
-    return np.where(i < n, i, 2 * n - 1 - i)
-
-
 def _bilinear(data, x, y, wrap):
     """Bilinear interpolant at continuous texel coordinates (centres at
     integers), written plainly."""
     h, w = data.shape[:2]
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    g = lambda i, j: data[_wrap(j, h, wrap), _wrap(i, w, wrap)]
+    g = lambda i, j: data[wrap_index(j, h, wrap), wrap_index(i, w, wrap)]
     return ((1 - fx) * (1 - fy) * g(x0, y0) + fx * (1 - fy) * g(x0 + 1, y0)
             + (1 - fx) * fy * g(x0, y0 + 1) + fx * fy * g(x0 + 1, y0 + 1))
 
