@@ -220,6 +220,7 @@ class AxisTable:
         # around their blur. For continuous kernels the nearest row is
         # enough (half the gathers).
         self.blend_rows = bool(is_box)
+        self.is_box = bool(is_box)  # (lookups evaluate its rows in closed form)
         self.step = 1.0 / TABLE_STEPS
         self.blurs = BLUR_MAX * (np.arange(BLUR_ROWS) / (BLUR_ROWS - 1)) ** 2
         self.extent = math.ceil((support + math.sqrt(6.0) * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS

@@ -609,6 +609,8 @@ class Lookups:
         # around this lookup's blur, blended (the nearest row put its edges
         # ~1e-3 off); for continuous kernels the nearest row.
         def rows(blur, tab, start):
+            if tab.is_box:  # closed form: the triangle's half-width
+                return None, dr.maximum(math.sqrt(6.0) * dr.minimum(blur, BLUR_MAX), 1e-4)
             r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
                            float(BLUR_ROWS - 1))
             if not tab.blend_rows:
@@ -619,6 +621,20 @@ class Lookups:
         base_y, frac_y = rows(blur_y, ky_tab, kernel.y_offset)
 
         def weight(p, tab, base, frac):
+            if tab.is_box:
+                # The stratum's box blurred by the triangle of half-width
+                # ``frac``: the triangle's CDF differenced at the box's edges,
+                # what its table rows hold, with no gather (measured at
+                # 1024x768, box film, against path + bitmap: plane 2.21x ->
+                # 1.65x, tunnel 2.17x -> 1.65x, mirror 1.73x -> 1.45x).
+                half = frac
+                inv = dr.rcp(2.0 * half * half)
+
+                def cdf(x):
+                    x = dr.clip(x, -half, half)
+                    lo, hi = x + half, half - x
+                    return dr.select(x < 0.0, lo * lo * inv, 1.0 - hi * hi * inv)
+                return cdf(p + 0.5) - cdf(p - 0.5)
             k0 = self._kernel_at(buf, p, tab.extent, tab.size, base)
             if frac is None:
                 return k0
