@@ -171,26 +171,15 @@ def _box_kernel():
     return u, k, 0.5, 0.0
 
 
-def _triangle_cdf(x, h):
-    """CDF of the unit-area triangle of half-width ``h``."""
-    x = np.clip(np.asarray(x, np.float64), -h, h)
-    left = (x + h) ** 2 / (2 * h * h)
-    right = 1.0 - (h - x) ** 2 / (2 * h * h)
-    return np.where(x < 0, left, right)
-
-
 def blurred(u: np.ndarray, k: np.ndarray, sigma: float, is_box: bool,
             grid: np.ndarray) -> np.ndarray:
     """``k`` convolved with the unit-area triangle of std ``sigma`` (strata;
     half-width sqrt(6) sigma), evaluated on ``grid``: a texel's bilinear
     tent seen along one screen axis is such a triangle when the axis runs
-    along a texel axis, and has its variance otherwise. The box is done in
-    closed form."""
+    along a texel axis, and has its variance otherwise. By numerical
+    convolution; for a box the lookups use the closed form instead
+    (:meth:`mi_ellipse.filters.Lookups.film_level`)."""
     half = math.sqrt(6.0) * sigma
-    if is_box:
-        if sigma <= 0:
-            return np.where(np.abs(grid) < 0.5, 1.0, np.where(np.abs(grid) == 0.5, 0.5, 0.0))
-        return _triangle_cdf(grid + 0.5, half) - _triangle_cdf(grid - 0.5, half)
     h = u[1] - u[0]
     if half > h:
         m = int(math.ceil(half / h))
