@@ -148,7 +148,7 @@ def _define_class():
              ``radius`` pixels with ``alpha``, the seed's filter. ``radius``
              and ``alpha`` shape only the Gaussian. Measured
              (``mi-ellipse bench``, 1 spp, each film against its own
-             16384-spp reference): on the plane, box film RMSE 0.0137 (film
+             16384-spp reference): on the plane, box film RMSE 0.0136 (film
              kernel) vs 0.0258 (gaussian), gaussian film 0.0092 vs 0.0233;
              bitmap bilinear + ``path`` needs more than 256 spp for the
              first, 115 and 44 for the second. ``film`` has the lower error
