@@ -171,8 +171,7 @@ def _box_kernel():
     return u, k, 0.5, 0.0
 
 
-def blurred(u: np.ndarray, k: np.ndarray, sigma: float, is_box: bool,
-            grid: np.ndarray) -> np.ndarray:
+def blurred(u: np.ndarray, k: np.ndarray, sigma: float, grid: np.ndarray) -> np.ndarray:
     """``k`` convolved with the unit-area triangle of std ``sigma`` (strata;
     half-width sqrt(6) sigma), evaluated on ``grid``: a texel's bilinear
     tent seen along one screen axis is such a triangle when the axis runs
@@ -205,17 +204,15 @@ class AxisTable:
     def __init__(self, u, k, support: float, is_box: bool, error: float):
         self.support = float(support)
         self.error = float(error)
-        # A box's edge moves with the blur: lookups blend the two rows
-        # around their blur. For continuous kernels the nearest row is
-        # enough (half the gathers).
-        self.blend_rows = bool(is_box)
-        self.is_box = bool(is_box)  # (lookups evaluate its rows in closed form)
+        # Lookups evaluate a box's rows in closed form; for continuous
+        # kernels they read the row nearest to their blur.
+        self.is_box = bool(is_box)
         self.step = 1.0 / TABLE_STEPS
         self.blurs = BLUR_MAX * (np.arange(BLUR_ROWS) / (BLUR_ROWS - 1)) ** 2
         self.extent = math.ceil((support + math.sqrt(6.0) * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS
         grid = np.arange(-self.extent, self.extent + 0.5 * self.step, self.step)
         self.size = len(grid)
-        rows = [blurred(u, k, sigma, is_box, grid) for sigma in self.blurs]
+        rows = [blurred(u, k, sigma, grid) for sigma in self.blurs]
         self.values = np.asarray(rows, np.float32)
         h = u[1] - u[0]
         # Negative mass relative to the integral: how far a lookup may leave
@@ -289,7 +286,6 @@ class FilmKernel:
         self.name = name
         self.flat = np.concatenate([x.values.ravel(), y.values.ravel()]).astype(np.float32)
         self.y_offset = x.values.size
-        self.negative_mass = max(x.negative_mass, y.negative_mass)
         self._jit = None
 
     def buffer(self, float_type):

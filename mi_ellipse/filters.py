@@ -19,7 +19,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .ellipse import (Ellipse, clamp_eccentricity, clamped_maps, level_covariance, level_of,
+from .ellipse import (Ellipse, clamp_eccentricity, clamped_maps, ellipse_axes, level_covariance,
+                      level_of,
                       logical_not as _not)
 from .film_kernel import BLUR_MAX, BLUR_ROWS, TABLE_STEPS
 
@@ -305,6 +306,35 @@ class Lookups:
         # (ref_ad - ref) is 0 with ref_ad's gradient: the value is unchanged.
         return ref + acc / taps + (ref_ad - ref) / taps, taps
 
+    def span_loop(self, span, t_start, t_end, unroll, visit, label, active):
+        """The loop of EWA and of the film kernel: the spans of a region's
+        texels, line ``t_start`` to ``t_end``, ``span(t)`` giving line t's
+        first and last s; ``visit(s, s_end, t, acc, wsum, count)`` adds the
+        ``unroll`` slots from s on and returns (acc, wsum, count), count
+        being () or (texels counted,). Returns (acc, wsum, count or 0)."""
+        def body(s, s_end, t, acc, wsum, *count):
+            acc, wsum, count = visit(s, s_end, t, acc, wsum, count)
+            # Advance along the span, or to the next line's span.
+            s = s + float(unroll)
+            next_line = s > s_end
+            t = dr.select(next_line, t + 1.0, t)
+            s0, s1 = span(t)
+            s = dr.select(next_line, s0, s)
+            s_end = dr.select(next_line, s1, s_end)
+            return (s, s_end, t, acc, wsum) + count
+
+        s_start, s_end = span(t_start)
+        # The texel count is loop state only when it is wanted: an unchanged
+        # state variable makes Dr.Jit trace the loop body a second time (to
+        # drop it), which doubled the Python cost of every EWA lookup.
+        counting = (mi.UInt32(0),) if self.count_texels else ()
+        state = dr.while_loop(
+            state=(s_start, s_end, t_start, self.zero(), mi.Float(0.0)) + counting,
+            cond=lambda s, s_end, t, *rest: active & (t <= t_end),
+            body=body, labels=("s", "s_end", "t", "acc", "wsum", "count")[:5 + len(counting)],
+            label=label, max_iterations=_SUM_LOOP)
+        return state[3], state[4], (state[5] if self.count_texels else 0)
+
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
         centres lie inside the (clamped) ellipse ``e``, visiting only its
@@ -371,7 +401,6 @@ class Lookups:
 
         t_start = dr.ceil(ct - et)
         t_end = dr.floor(ct + et)
-        s_start, s_end = span(t_start)
         # Average differences to the texel nearest the centre: a constant
         # texture then gives exactly its value (sum(w c) / sum(w) would be
         # off by rounding), and HDR values keep their precision. It carries
@@ -415,7 +444,7 @@ class Lookups:
             first = offset + mi.UInt32(t) * stride_t + mi.UInt32(s) * stride_s
             return (first,) + tuple(first + offsets[k] for k in range(1, _UNROLL))
 
-        def body(s, s_end, t, acc, wsum, *count):
+        def visit(s, s_end, t, acc, wsum, count):
             # _UNROLL texels of the span per iteration: the per-iteration
             # work (line wrap, next span's ends, loop test) is shared by them,
             # at the price of (_UNROLL - 1) / 2 masked slots per span.
@@ -446,26 +475,10 @@ class Lookups:
                 wsum = wsum + w
                 if count:  # only for footprint_info (AOVs, tests)
                     count = (count[0] + dr.select(inside, 1, 0),)
-            # Advance along the span, or to the next line's span.
-            s = s + float(_UNROLL)
-            next_line = s > s_end
-            t = dr.select(next_line, t + 1.0, t)
-            s0, s1 = span(t)
-            s = dr.select(next_line, s0, s)
-            s_end = dr.select(next_line, s1, s_end)
-            return (s, s_end, t, acc, wsum) + count
+            return acc, wsum, count
 
-        # The texel count is loop state only when it is wanted: an unchanged
-        # state variable makes Dr.Jit trace the loop body a second time (to
-        # drop it), which doubled the Python cost of every EWA lookup.
-        counting = (mi.UInt32(0),) if self.count_texels else ()
-        state = dr.while_loop(
-            state=(s_start, s_end, t_start, self.zero(), mi.Float(0.0)) + counting,
-            cond=lambda s, s_end, t, *rest: active & (t <= t_end),
-            body=body, labels=("s", "s_end", "t", "acc", "wsum", "count")[:5 + len(counting)],
-            label="ewa_texels", max_iterations=_SUM_LOOP)
-        acc, wsum = state[3], state[4]
-        count = state[5] if self.count_texels else 0
+        acc, wsum, count = self.span_loop(span, t_start, t_end, _UNROLL, visit, "ewa_texels",
+                                          active)
         return ref, acc, wsum, count
 
     def footprint_filter(self, filter_type, uv, e, params, active):
@@ -605,40 +618,30 @@ class Lookups:
             1.0 / 6.0 if lvl == 0 else 1.0 / 12.0)
         blur_x = dr.sqrt(var * dr.fma(m00, m00, m01 * m01))
         blur_y = dr.sqrt(var * dr.fma(m10, m10, m11 * m11))
-        # Rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2: for a box, the two
-        # around this lookup's blur, blended (the nearest row put its edges
-        # ~1e-3 off); for continuous kernels the nearest row.
-        def rows(blur, tab, start):
-            if tab.is_box:  # closed form: the triangle's half-width
-                return None, dr.maximum(math.sqrt(6.0) * dr.minimum(blur, BLUR_MAX), 1e-4)
-            r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
-                           float(BLUR_ROWS - 1))
-            if not tab.blend_rows:
-                return start + mi.UInt32(dr.round(r)) * tab.size, None
-            r0 = dr.minimum(dr.floor(r), float(BLUR_ROWS - 2))
-            return start + mi.UInt32(r0) * tab.size, r - r0
-        base_x, frac_x = rows(blur_x, kx_tab, 0)
-        base_y, frac_y = rows(blur_y, ky_tab, kernel.y_offset)
-
-        def weight(p, tab, base, frac):
+        # Per axis, what weighs a texel: a box's closed form needs the
+        # triangle's half-width; a table kernel the start of the row nearest
+        # to this lookup's blur (rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2).
+        def axis_weight(blur, tab, start):
             if tab.is_box:
                 # The stratum's box blurred by the triangle of half-width
-                # ``frac``: the triangle's CDF differenced at the box's edges,
+                # ``half``: the triangle's CDF differenced at the box's edges,
                 # what its table rows hold, with no gather (measured at
                 # 1024x768, box film, against path + bitmap: plane 2.21x ->
                 # 1.65x, tunnel 2.17x -> 1.65x, mirror 1.73x -> 1.45x).
-                half = frac
+                half = dr.maximum(math.sqrt(6.0) * dr.minimum(blur, BLUR_MAX), 1e-4)
                 inv = dr.rcp(2.0 * half * half)
 
                 def cdf(x):
                     x = dr.clip(x, -half, half)
                     lo, hi = x + half, half - x
                     return dr.select(x < 0.0, lo * lo * inv, 1.0 - hi * hi * inv)
-                return cdf(p + 0.5) - cdf(p - 0.5)
-            k0 = self._kernel_at(buf, p, tab.extent, tab.size, base)
-            if frac is None:
-                return k0
-            return blend(k0, self._kernel_at(buf, p, tab.extent, tab.size, base + tab.size), frac)
+                return lambda p: cdf(p + 0.5) - cdf(p - 0.5)
+            r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
+                           float(BLUR_ROWS - 1))
+            base = start + mi.UInt32(dr.round(r)) * tab.size
+            return lambda p: self._kernel_at(buf, p, tab.extent, tab.size, base)
+        weight_x = axis_weight(blur_x, kx_tab, 0)
+        weight_y = axis_weight(blur_y, ky_tab, kernel.y_offset)
         rx = dr.minimum(kx_tab.support + math.sqrt(6.0) * blur_x, kx_tab.extent)
         ry = dr.minimum(ky_tab.support + math.sqrt(6.0) * blur_y, ky_tab.extent)
         # Half-extents of the support's bounding box (level texels).
@@ -692,10 +695,9 @@ class Lookups:
 
         t_start = dr.ceil(ct - et)
         t_end = dr.floor(ct + et)
-        s_start, s_end = span(t_start)
         ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
-        def body(s, s_end, t, acc, wsum, *count):
+        def visit(s, s_end, t, acc, wsum, count):
             # _FILM_UNROLL texels of the span per iteration: the line's wrap,
             # the next span and the loop test are shared by them.
             dt = t - ct
@@ -708,29 +710,17 @@ class Lookups:
                     px, py = px + msx, py + msy
                     sw = self.step_wrapped(sw, s + float(k), ns, inv_ns)
                 inside = s + float(k) <= s_end
-                w = dr.select(inside, weight(px, kx_tab, base_x, frac_x)
-                              * weight(py, ky_tab, base_y, frac_y), 0.0)
+                w = dr.select(inside, weight_x(px) * weight_y(py), 0.0)
                 texel = self.gather_index(line + mi.UInt32(sw) * stride_s, inside & (w != 0.0))
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
                 if count:
                     count = (count[0] + dr.select(inside, 1, 0),)
-            s = s + float(_FILM_UNROLL)
-            next_line = s > s_end
-            t = dr.select(next_line, t + 1.0, t)
-            s0, s1 = span(t)
-            s = dr.select(next_line, s0, s)
-            s_end = dr.select(next_line, s1, s_end)
-            return (s, s_end, t, acc, wsum) + count
+            return acc, wsum, count
 
-        counting = (mi.UInt32(0),) if self.count_texels else ()
-        state = dr.while_loop(
-            state=(s_start, s_end, t_start, self.zero(), mi.Float(0.0)) + counting,
-            cond=lambda s, s_end, t, *rest: active & (t <= t_end),
-            body=body, labels=("s", "s_end", "t", "acc", "wsum", "count")[:5 + len(counting)],
-            label="film_texels", max_iterations=_SUM_LOOP)
-        count = state[5] if self.count_texels else 0
-        return ref, state[3], state[4], count
+        acc, wsum, count = self.span_loop(span, t_start, t_end, _FILM_UNROLL, visit,
+                                          "film_texels", active)
+        return ref, acc, wsum, count
 
     def film(self, uv, a, b, kernel, params, active):
         """The film-matched kernel lookup (``kernel=film``): the screen->
@@ -744,7 +734,6 @@ class Lookups:
         tables' widest, BLUR_MAX strata) is the bilinear lookup, so is an
         undefined one; an infinite one is the texture's mean.
         Returns (value, level, texels touched)."""
-        from .ellipse import ellipse_axes
         _, max_ecc, max_minor, _, _ = params
         e = ellipse_axes(a, b)
         huge = e.huge | dr.isinf(e.major)
