@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import mi_ellipse
+from probes import register_probe
 from mi_ellipse.bench.integrator_bench import checker as _checker  # RGB, 0/1
 
 
@@ -23,51 +24,29 @@ def T():
 
 
 # ---------------------------------------------------------------- helpers
-_probe_variants = set()
+def _probe_init(self, props):
+    self.which = props.get("which", "x")
+    self.states = []       # JIT states of si.duv_dx seen while tracing
+
+
+def _probe_eval(self, si):
+    if dr.is_jit_v(mi.Float):
+        self.states.append(si.duv_dx.x.state)
+    d = si.duv_dx if self.which == "x" else si.duv_dy
+    if not dr.is_jit_v(mi.Float):
+        # scalar ImageBlocks warn on negative values: encode signs apart
+        d = mi.Vector2f(abs(d.x), abs(d.y))
+    return mi.Color3f(d.x, d.y, 1.0)
+
+
+def _probe_footprint_info(self, si, active=True):
+    return (dr.norm(si.duv_dx), dr.norm(si.duv_dy), mi.Float(3.0), mi.Float(7.0))
 
 
 def _register_probe():
     """Register ``ep_probe`` for the active variant (a test texture)."""
-    if mi.variant() in _probe_variants:
-        return
-
-    class Probe(mi.Texture):
-        def __init__(self, props):
-            mi.Texture.__init__(self, props)
-            self.which = props.get("which", "x")
-            self.needs_footprint = props.get("needs_footprint", True)
-            self.k = mi.Float(1.0)
-            self.states = []       # JIT states of si.duv_dx seen while tracing
-
-        def eval(self, si, active=True):
-            if dr.is_jit_v(mi.Float):
-                self.states.append(si.duv_dx.x.state)
-            d = si.duv_dx if self.which == "x" else si.duv_dy
-            if not dr.is_jit_v(mi.Float):
-                # scalar ImageBlocks warn on negative values: encode signs apart
-                d = mi.Vector2f(abs(d.x), abs(d.y))
-            return mi.Color3f(d.x, d.y, 1.0)
-
-        def eval_1(self, si, active=True):
-            return mi.Float(1.0)
-
-        def mean(self):
-            return 1.0
-
-        def is_spatially_varying(self):
-            return True
-
-        def footprint_info(self, si, active=True):
-            return (dr.norm(si.duv_dx), dr.norm(si.duv_dy), mi.Float(3.0), mi.Float(7.0))
-
-        def traverse(self, cb):
-            cb.put("k", self.k, mi.ParamFlags.NonDifferentiable)
-
-        def parameters_changed(self, keys=[]):
-            pass
-
-    mi.register_texture("ep_probe", lambda props: Probe(props))
-    _probe_variants.add(mi.variant())
+    register_probe("ep_probe", _probe_eval, init=_probe_init,
+                   footprint_info=_probe_footprint_info)
 
 
 @pytest.fixture

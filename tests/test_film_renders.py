@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mi_ellipse.film_kernel import strata
+from probes import register_probe
 
 RES = (16, 12)
 TEX = 96           # texels across the plane [-1, 1]^2; the view is 1 wide: 3 texels a pixel
@@ -145,38 +146,11 @@ def test03_film_kernel_converges_to_the_film(variant_llvm_ad_rgb, film_reference
 
 
 # ----------------------------------------------- strata: positions, footprints
-_probes = set()
-
-
 def _register_probe():
     """``strata_probe``: a footprint texture that returns what it is given,
     (|du/dx|, |dv/dy|, u^2), per sample."""
-    if mi.variant() in _probes:
-        return
-
-    class StrataProbe(mi.Texture):
-        def __init__(self, props):
-            mi.Texture.__init__(self, props)
-            self.needs_footprint = True
-            self.k = mi.Float(1.0)
-
-        def eval(self, si, active=True):
-            return mi.Color3f(dr.abs(si.duv_dx.x), dr.abs(si.duv_dy.y), si.uv.x * si.uv.x)
-
-        def eval_1(self, si, active=True):
-            return mi.Float(1.0)
-
-        def mean(self):
-            return 1.0
-
-        def traverse(self, cb):
-            cb.put("k", self.k, mi.ParamFlags.NonDifferentiable)
-
-        def parameters_changed(self, keys=[]):
-            pass
-
-    mi.register_texture("strata_probe", lambda props: StrataProbe(props))
-    _probes.add(mi.variant())
+    register_probe("strata_probe", lambda self, si: mi.Color3f(
+        dr.abs(si.duv_dx.x), dr.abs(si.duv_dy.y), si.uv.x * si.uv.x))
 
 
 @pytest.mark.parametrize("spp", [1, 2, 3, 4, 6, 8, 12])

@@ -24,42 +24,29 @@ import numpy as np
 import pytest
 
 import mi_ellipse
+from probes import register_probe
 
 FOV = 40.0
 NEAR = 1e-4
 FILM = 5  # pixels across; only the corner pixel (FILM - 1, FILM - 1) is rendered
 CAM_O = np.array([0.0, -4.0, 3.0])
 TARGET = np.array([0.0, 0.0, 0.0])
-_registered = set()
 _instances = []  # every probe loaded (its calls are read after a render)
 
 
+def _record(self, si):
+    self.calls.append([list(map(float, v)) for v in (
+        si.p, si.n, si.dp_du, si.dp_dv, si.duv_dx, si.duv_dy)] + [float(si.t)])
+    return mi.Color3f(1.0)
+
+
+def _start_recording(self, props):
+    self.calls = []
+    _instances.append(self)
+
+
 def _register_probe():
-    if mi.variant() in _registered:
-        return
-
-    class RecProbe(mi.Texture):
-        def __init__(self, props):
-            mi.Texture.__init__(self, props)
-            self.calls = []
-            _instances.append(self)
-
-        def eval(self, si, active=True):
-            self.calls.append([list(map(float, v)) for v in (
-                si.p, si.n, si.dp_du, si.dp_dv, si.duv_dx, si.duv_dy)] + [float(si.t)])
-            return mi.Color3f(1.0)
-
-        def eval_1(self, si, active=True):
-            return mi.Float(1.0)
-
-        def mean(self):
-            return 1.0
-
-        def is_spatially_varying(self):
-            return True
-
-    mi.register_texture("rec_probe", lambda props: RecProbe(props))
-    _registered.add(mi.variant())
+    register_probe("rec_probe", _record, init=_start_recording, needs_footprint=False)
 
 
 @pytest.fixture
