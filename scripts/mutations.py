@@ -177,7 +177,7 @@ MUTATIONS = [
              "msx, msy = dr.select(along_y, m00, m01), dr.select(along_y, m10, m11)",
              FILM_TESTS, "screen offsets along spans from the wrong column of J^-1"),
     Mutation("box_closed_form_wide", "mi_ellipse/filters.py",
-             "return cdf(p + 0.5) - cdf(p - 0.5)", "return cdf(p + 0.55) - cdf(p - 0.55)",
+             "lambda p: cdf(p + 0.5) - cdf(p - 0.5)", "lambda p: cdf(p + 0.55) - cdf(p - 0.55)",
              FILM_TESTS, "the box film's closed-form weights 10% wider than the stratum"),
 ]
 
