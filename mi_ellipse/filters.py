@@ -56,6 +56,15 @@ _UNROLL = 4
 # The same for the film kernel's loop (two table lookups a texel; 2 x 10^5
 # random footprints, gaussian film: 1, 2, 4, 8 gave 945, 717, 638, 664 ms).
 _FILM_UNROLL = 4
+# Width of the film kernel's level blend (in levels, around the midpoint
+# between two levels; 1: the whole level, trilinear). Outside it one level
+# is enough: the finer one below the band, the coarser above, which saves
+# the level that would weigh little and cost most (the finer one has 4x the
+# texels). Measured (1024x768, 1 spp, plane; mi-ellipse bench texture-only
+# RMSE over the four scenes, both films): widths 1, 0.4, 0.2 gave 480, 388,
+# 352 ms (gaussian film) and 57, 52, 49 ms (box) for the same RMSE to
+# +-0.0001, but tunnel's box film (0.0080, 0.0082, 0.0084).
+_FILM_BLEND = 0.25
 _LOG2_E = 1.0 / math.log(2.0)
 
 
@@ -727,7 +736,8 @@ class Lookups:
         texel map ``[a b]`` (level-0 texels per stratum) with its
         eccentricity clamped, the two levels around the one where half the
         clamped minor singular value (the minor radius of a stratum) covers
-        ``max_minor_texels``, blended.
+        ``max_minor_texels``, blended within ``_FILM_BLEND`` of their midpoint
+        (one level elsewhere).
 
         Degenerate cases as :meth:`ewa`: a footprint below a texel (the
         kernel's blur by the texel's own reconstruction would exceed the
@@ -766,13 +776,17 @@ class Lookups:
         def levels(uv, l0, t):
             l0u = mi.UInt32(dr.minimum(l0, top))
             l1u = dr.minimum(l0u + 1, top)
-            ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run)
-            run1 = run & (t > 0)
+            # The coarser level's weight: 0 to 1 across _FILM_BLEND around
+            # the midpoint (continuous: no level pops).
+            t = dr.clip((t - 0.5) * (1.0 / _FILM_BLEND) + 0.5, 0.0, 1.0)
+            run0 = run & (t < 1.0)
+            run1 = run & (t > 0.0)
+            ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run0)
             ref1, acc1, wsum1, n1 = self.film_level(uv, fwd, inv, l1u, kernel, run1)
             # A support that holds (almost) no weight: bilinear at that level.
             v0 = ref0 + acc0 / dr.select(wsum0 > 1e-6, wsum0, 1.0)
             v1 = ref1 + acc1 / dr.select(wsum1 > 1e-6, wsum1, 1.0)
-            v0 = self.branch(run & (wsum0 <= 1e-6), lambda uv, v: self.bilinear(uv, True, l0u),
+            v0 = self.branch(run0 & (wsum0 <= 1e-6), lambda uv, v: self.bilinear(uv, True, l0u),
                              lambda uv, v: v, (uv, v0))
             v1 = self.branch(run1 & (wsum1 <= 1e-6), lambda uv, v: self.bilinear(uv, True, l1u),
                              lambda uv, v: v, (uv, v1))

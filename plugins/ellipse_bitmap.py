@@ -220,7 +220,13 @@ def _define_class():
         the gaussian film at 1 spp, 0.5 + 0.4 for a box) is visited by spans
         as above; ``max_eccentricity`` is scaled by a = max(nx / ny,
         sqrt(nx ny)) for nx x ny strata (a stratum's footprint is clamped as
-        its pixel's would be, and finer strata may be thinner).
+        its pixel's would be, and finer strata may be thinner). The two
+        levels are blended only within a quarter level of their midpoint,
+        one level elsewhere (the finer one would weigh little and cost 4x:
+        measured at 1024x768, 1 spp, on the plane, 480 -> 352 ms with the
+        gaussian film, 57 -> 49 ms with the box, the bench's RMSE unchanged
+        to 1e-4 but the tunnel's box film, 0.0080 -> 0.0084, at a blend
+        width of 0.2 level; 0.25 is the default).
         Per level at most about 64 Rx Ry a e m^2 + 8 (Rx + Ry) a e m + 1
         texels: the level's minor singular value
         is below 4 m texels per stratum, the major one below 4 e a m

@@ -14,7 +14,10 @@ Peak memory is Dr.Jit's allocation watermark during the backward pass
 
 Run:
 
-    .venv/bin/python scripts/ad_bench.py [--res 256] [--spp 1] [--runs 5] [--out docs/ad_bench.md]
+    .venv/bin/python scripts/ad_bench.py [--res 1024] [--box-res 512] [--spp 1] [--runs 5] [--out docs/ad_bench.md]
+
+The defaults are about a megapixel (1024x768 at 1 spp, 512x512 at 4 spp),
+where cost targets are set: at 256x192 fixed per-render costs dominate.
 """
 from __future__ import annotations
 
@@ -86,6 +89,10 @@ def measure(scene, spp, runs):
         with dr.suspend_grad():
             image = mi.render(scene, spp=spp, seed=it)
             dr.eval(image)
+        # (dr.eval only launches an LLVM kernel: without the sync the primal
+        # read as 4 ms at 1024x768 and its remaining run landed in the next
+        # timing.)
+        dr.sync_thread()
         t1 = time.perf_counter()
         # An optimisation step's render: primal with gradients, then backward.
         dr.enable_grad(params[key])
@@ -118,8 +125,8 @@ def measure(scene, spp, runs):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--res", type=int, default=256, help="plane film width (height 3/4)")
-    ap.add_argument("--box-res", type=int, default=128, help="Cornell box film size")
+    ap.add_argument("--res", type=int, default=1024, help="plane film width (height 3/4)")
+    ap.add_argument("--box-res", type=int, default=512, help="Cornell box film size")
     ap.add_argument("--spp", type=int, default=1, help="plane spp")
     ap.add_argument("--box-spp", type=int, default=4, help="Cornell box spp")
     ap.add_argument("--runs", type=int, default=5)
@@ -146,12 +153,14 @@ def main(argv=None):
         rows.append((name, depth, res, spp, e, r))
 
     lines = ["| scene | max_depth | ewa primal ms | ewa backward ms | backward / own primal "
-             "| prb+bitmap backward ms | ewa / prb backward | ewa peak MiB | prb peak MiB |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| prb+bitmap primal ms | prb+bitmap backward ms | ewa / prb backward "
+             "| ewa peak MiB | prb peak MiB |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, depth, res, spp, e, r in rows:
-        lines.append(f"| {name} {res}px {spp}spp | {depth} | {e[0] * 1e3:.1f} | {e[1] * 1e3:.1f} | "
-                     f"{e[1] / e[0]:.2f}x | {r[1] * 1e3:.1f} | {e[1] / r[1]:.2f}x | "
-                     f"{e[2]:.1f} | {r[2]:.1f} |")
+        size = f"{res}x{res * 3 // 4}" if name == "plane" else f"{res}x{res}"
+        lines.append(f"| {name} {size} {spp}spp | {depth} | {e[0] * 1e3:.1f} | {e[1] * 1e3:.1f} | "
+                     f"{e[1] / e[0]:.2f}x | {r[0] * 1e3:.1f} | {r[1] * 1e3:.1f} | "
+                     f"{e[1] / r[1]:.2f}x | {e[2]:.1f} | {r[2]:.1f} |")
     table = "\n".join(lines)
     print(table)
     if args.out:
