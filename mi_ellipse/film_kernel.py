@@ -40,8 +40,16 @@ from typing import Callable, Tuple
 
 import numpy as np
 
-#: Table resolution in samples per stratum (the lookup interpolates linearly).
+#: Resolution of the kernel's solve, in nodes per stratum (the kernel is
+#: piecewise linear between them).
 TABLE_STEPS = 64
+#: Resolution of the lookup tables, in samples per stratum: the lookups read
+#: the nearest sample, one gather a texel and axis instead of two for a
+#: linear interpolation (measured at 1024x768, 1 spp, plane, gaussian film:
+#: the render 392 -> 308 ms; at 64 samples per stratum the nearest sample
+#: left the 1-spp render 2.2e-3 off the film's closed form, 1.5e-3 with
+#: interpolation, tests/test_film_renders.py asks 2e-3).
+LOOKUP_STEPS = 256
 #: Rows of the blur family: sigma = BLUR_MAX (r / (BLUR_ROWS - 1))^2 strata,
 #: fine where a box kernel's edge needs it (small blurs). Up to BLUR_MAX a
 #: texel may be larger than the stratum (the blurred kernel then tends to
@@ -165,8 +173,8 @@ def lattice_kernel(f: Callable[[np.ndarray], np.ndarray], radius: float, n: int,
 
 
 def _box_kernel():
-    h = 1.0 / TABLE_STEPS
-    u = np.arange(-TABLE_STEPS, TABLE_STEPS + 1) * h
+    h = 1.0 / LOOKUP_STEPS   # on the tables' own grid: its edges stay sharp
+    u = np.arange(-LOOKUP_STEPS, LOOKUP_STEPS + 1) * h
     k = np.where(np.abs(u) < 0.5, 1.0, np.where(np.abs(u) == 0.5, 0.5, 0.0))
     return u, k, 0.5, 0.0
 
@@ -207,9 +215,9 @@ class AxisTable:
         # Lookups evaluate a box's rows in closed form; for continuous
         # kernels they read the row nearest to their blur.
         self.is_box = bool(is_box)
-        self.step = 1.0 / TABLE_STEPS
+        self.step = 1.0 / LOOKUP_STEPS
         self.blurs = BLUR_MAX * (np.arange(BLUR_ROWS) / (BLUR_ROWS - 1)) ** 2
-        self.extent = math.ceil((support + math.sqrt(6.0) * BLUR_MAX) * TABLE_STEPS) / TABLE_STEPS
+        self.extent = math.ceil((support + math.sqrt(6.0) * BLUR_MAX) * LOOKUP_STEPS) / LOOKUP_STEPS
         grid = np.arange(-self.extent, self.extent + 0.5 * self.step, self.step)
         self.size = len(grid)
         rows = [blurred(u, k, sigma, grid) for sigma in self.blurs]

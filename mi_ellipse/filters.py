@@ -22,7 +22,7 @@ import numpy as np
 from .ellipse import (Ellipse, clamp_eccentricity, clamped_maps, ellipse_axes, level_covariance,
                       level_of,
                       logical_not as _not)
-from .film_kernel import BLUR_MAX, BLUR_ROWS, TABLE_STEPS
+from .film_kernel import BLUR_MAX, BLUR_ROWS, LOOKUP_STEPS
 
 WRAP_MODES = ("repeat", "mirror", "clamp")
 
@@ -572,22 +572,16 @@ class Lookups:
 
     # ------------------------------------------------- film-matched kernel
     def _kernel_at(self, buf, x, extent, size, base):
-        """A film kernel table row (from ``base``) at ``x`` strata, linear
-        interpolation; 0 outside the table."""
-        pos = (x + extent) * float(TABLE_STEPS)
-        inside = (pos >= 0.0) & (pos <= float(size - 1))
-        pos = dr.clip(pos, 0.0, float(size - 1))
-        i = dr.minimum(dr.floor(pos), float(size - 2))
-        frac = pos - i
+        """A film kernel table row (from ``base``) at ``x`` strata: the
+        nearest of its samples (LOOKUP_STEPS a stratum); 0 outside the
+        table."""
+        pos = (x + extent) * float(LOOKUP_STEPS)
+        inside = (pos >= -0.5) & (pos < float(size) - 0.5)
+        i = dr.clip(dr.round(pos), 0.0, float(size - 1))
         idx = base + mi.UInt32(i)
         if not _is_jit():
-            if not inside:
-                return 0.0
-            k0, k1 = float(buf[int(idx)]), float(buf[int(idx) + 1])
-            return (k1 - k0) * frac + k0
-        k0 = dr.gather(mi.Float, buf, idx, inside)
-        k1 = dr.gather(mi.Float, buf, idx + 1, inside)
-        return dr.select(inside, dr.fma(k1 - k0, frac, k0), 0.0)
+            return float(buf[int(idx)]) if inside else 0.0
+        return dr.gather(mi.Float, buf, idx, inside)
 
     def film_level(self, uv, fwd, inv, lvl, kernel, active):
         """Film-kernel average of the texels of level ``lvl``: texel ``d``
