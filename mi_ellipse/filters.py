@@ -167,8 +167,11 @@ class Lookups:
         ``dr.select`` of both. With gradients tracked through the texels it
         is that select: Dr.Jit 1.5 cannot forward-propagate a texel tangent
         into a symbolic conditional that reads the texels without its
-        arguments ("outside of the current dr.isolate_grad() scope")."""
-        if not self.track_grad:
+        arguments ("outside of the current dr.isolate_grad() scope"). So it
+        is where an argument carries a gradient (uv, when geometry is
+        differentiated): through the symbolic conditional the EWA and film
+        lookups' uv derivative came out zero, forward and reverse."""
+        if not (self.track_grad or any(dr.grad_enabled(a) for a in args)):
             return dr.if_stmt(args=args, cond=cond, true_fn=true_fn, false_fn=false_fn)
         a, b = true_fn(*args), false_fn(*args)
         if isinstance(a, tuple):
@@ -573,9 +576,19 @@ class Lookups:
     # ------------------------------------------------- film-matched kernel
     def _kernel_at(self, buf, x, extent, size, base):
         """A film kernel table row (from ``base``) at ``x`` strata: the
-        nearest of its samples (LOOKUP_STEPS a stratum); 0 outside the
-        table."""
+        nearest of its samples (LOOKUP_STEPS a stratum), or, where ``x``
+        carries a gradient (uv positions differentiated), their linear
+        interpolation, whose derivative is the kernel's (the nearest
+        sample's is zero); 0 outside the table."""
         pos = (x + extent) * float(LOOKUP_STEPS)
+        if _is_jit() and dr.grad_enabled(x):
+            inside = (pos >= 0.0) & (pos <= float(size - 1))
+            pos = dr.clip(pos, 0.0, float(size - 1))
+            i = dr.minimum(dr.floor(pos), float(size - 2))
+            idx = base + mi.UInt32(dr.detach(i))
+            k0 = dr.gather(mi.Float, buf, idx, inside)
+            k1 = dr.gather(mi.Float, buf, idx + 1, inside)
+            return dr.select(inside, dr.fma(k1 - k0, pos - i, k0), 0.0)
         inside = (pos >= -0.5) & (pos < float(size) - 0.5)
         i = dr.clip(dr.round(pos), 0.0, float(size - 1))
         idx = base + mi.UInt32(i)

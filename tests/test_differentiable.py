@@ -227,3 +227,44 @@ def test07_mitsuba_ad_integrators_differentiate_through_it(variant_llvm_ad_rgb, 
     assert np.count_nonzero(grads["bilinear"]) > 50
     for ft in ("ewa", "trilinear", "anisotropic"):
         np.testing.assert_allclose(grads[ft], grads["bilinear"], atol=1e-7, err_msg=ft)
+
+
+@pytest.mark.parametrize("filter_type,kernel", [("ewa", "gaussian"), ("trilinear", None),
+                                                ("anisotropic", None), ("bilinear", None)])
+def test08_uv_gradient_matches_finite_differences(variant_llvm_ad_rgb, filter_type, kernel):
+    """Geometry gradients reach the lookups through uv, as ``prb`` +
+    ``bitmap``'s do, with no gradient on the texels: d value / d uv
+    against central differences of the same lookups (smooth periodic
+    content; 1/100 texel each side). Through the symbolic conditionals of the
+    footprint filters this derivative came out zero until the lookups
+    took the select path wherever uv carries a gradient."""
+    H, W = 40, 56
+    rng = np.random.default_rng(17)
+    y, x = np.meshgrid(np.arange(H) / H, np.arange(W) / W, indexing="ij")
+    smooth = 0.5 + 0.2 * np.sin(2 * np.pi * (2 * x + y) + 1.0) + 0.2 * np.cos(2 * np.pi * 3 * y)
+    data = np.repeat(smooth[..., None], 3, -1).astype(np.float32)
+    kw = {"kernel": kernel} if kernel else {}
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "raw": True,
+                        "filter_type": filter_type, **kw})
+    n = 10
+    uv = rng.uniform(0.2, 0.8, (n, 2)).astype(np.float32)
+    jac = np.tile(np.array([[3.0 / W, 0.6 / H, -0.4 / W, 2.5 / H]], np.float32), (n, 1))
+    si = _si(uv, jac)
+    dr.enable_grad(si.uv)
+    dr.backward(tex.eval(si).x)
+    grad = np.array(dr.grad(si.uv)).T
+    h = np.array([0.01 / W, 0.01 / H], np.float32)
+    fd = np.zeros((n, 2))
+    with dr.suspend_grad():
+        for axis in range(2):
+            step = np.zeros(2, np.float32)
+            step[axis] = h[axis]
+            hi = np.array(tex.eval(_si(uv + step, jac)).x)
+            lo = np.array(tex.eval(_si(uv - step, jac)).x)
+            fd[:, axis] = (hi - lo) / (2 * h[axis])
+    assert np.max(np.abs(fd)) > 0.1
+    # Within 5% of the largest, but where a lookup sits within h of a kink
+    # of the filter (a bilinear texel line, a texel crossing a support's
+    # edge): there the difference quotient straddles two slopes.
+    close = np.abs(grad - fd) <= 0.05 * np.max(np.abs(fd))
+    assert np.mean(close) >= 0.9, (grad, fd)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from mi_ellipse import film_kernel as fk
-from lookup_utils import evaluate, footprint_info
+from lookup_utils import evaluate, footprint_info, surface_interactions
 from oracles import wrap_index
 
 H, W = 40, 56
@@ -233,3 +233,44 @@ def test09_levels_never_pop(variant_llvm_ad_rgb, name):
     assert level[0] < 1.0 and level[-1] > 4.0   # the sweep crosses four levels
     steps = np.abs(np.diff(values))
     assert np.max(steps) <= 5e-3, np.max(steps)
+
+
+@pytest.mark.parametrize("name", ["gaussian", "lanczos"])
+def test10_uv_gradient_matches_finite_differences(variant_llvm_ad_rgb, name):
+    """Geometry gradients reach the film lookup through uv (as ``prb`` +
+    ``bitmap`` has them): d value / d uv against central differences of the
+    same lookups. The tables are read at their nearest sample when nothing
+    is differentiated, whose derivative would be zero: with a gradient on
+    uv the lookup interpolates them."""
+    rng = np.random.default_rng(13)
+    # Smooth content (bilinear upsampling of a coarse random image).
+    coarse = rng.random((6, 7, 1))
+    yy, xx = np.meshgrid(np.linspace(0, 5, H), np.linspace(0, 6, W), indexing="ij")
+    data = np.stack([_bilinear(coarse, xx.ravel(), yy.ravel(), "clamp")[:, 0]
+                     .reshape(H, W)], -1).astype(np.float32)
+    tex = _texture(data, "repeat", max_minor_texels=1.0)
+    tex.set_film_kernel(fk.film_kernel(_rfilter(name), 1, 1))
+    n = 12
+    jac = random_jacobians(rng, n, 2.0, 12.0, max_ecc=4.0)
+    uv = rng.uniform(0.2, 0.8, (n, 2)).astype(np.float32)
+    si = surface_interactions(uv, jac)
+    dr.enable_grad(si.uv)
+    value = tex.eval(si)
+    dr.backward(value.x)
+    grad = np.array(dr.grad(si.uv)).T                       # (n, 2), per uv unit
+    # A quarter texel: the lookups without a gradient read the tables at
+    # their nearest sample, a staircase on 1/256 stratum (1/80 texel here).
+    h = np.array([0.25 / W, 0.25 / H], np.float32)
+    fd = np.zeros((n, 2))
+    for axis in range(2):
+        step = np.zeros(2, np.float32)
+        step[axis] = h[axis]
+        hi = evaluate(tex, uv + step, jac)[:, 0]
+        lo = evaluate(tex, uv - step, jac)[:, 0]
+        fd[:, axis] = (hi - lo) / (2 * h[axis])
+    assert np.max(np.abs(fd)) > 0.1                        # the content varies
+    # Within 5% of the largest, but where a lookup sits within h of a kink
+    # of the filter (a bilinear texel line, a texel crossing a support's
+    # edge): there the difference quotient straddles two slopes.
+    close = np.abs(grad - fd) <= 0.05 * np.max(np.abs(fd))
+    assert np.mean(close) >= 0.9, (grad, fd)
