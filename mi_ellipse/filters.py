@@ -170,7 +170,10 @@ class Lookups:
         arguments ("outside of the current dr.isolate_grad() scope"). So it
         is where an argument carries a gradient (uv, when geometry is
         differentiated): through the symbolic conditional the EWA and film
-        lookups' uv derivative came out zero, forward and reverse."""
+        lookups' uv derivative came out zero, forward and reverse. (Its
+        callers mask ``true_fn``'s gathers by ``cond``: on the select path
+        the other lanes then neither read texels nor, in reverse mode,
+        scatter their zero adjoints.)"""
         if not (self.track_grad or any(dr.grad_enabled(a) for a in args)):
             return dr.if_stmt(args=args, cond=cond, true_fn=true_fn, false_fn=false_fn)
         a, b = true_fn(*args), false_fn(*args)
@@ -514,7 +517,7 @@ class Lookups:
         else:
             value, taps = self.anisotropic(uv, e, params[1], fine)
             count = dr.select(fine, 8 * taps, 4)
-        value = self.branch(undefined, lambda uv, v: self.bilinear(uv, True), lambda uv, v: v,
+        value = self.branch(undefined, lambda uv, v: self.bilinear(uv, undefined), lambda uv, v: v,
                             (uv, value))
         value = dr.select(huge, self.coarsest(huge), value)
         return value, level, count
@@ -556,9 +559,11 @@ class Lookups:
                 # bilinear. With more, the ellipse holds a disc of radius > 0.71
                 # texel, which always holds a texel centre: no fallback traced
                 # (were one missed, the value would be the centre's texel).
-                v0 = self.branch(run & (wsum0 <= 0), lambda uv, v: self.bilinear(uv, True, l0u),
+                empty0 = run & (wsum0 <= 0)
+                v0 = self.branch(empty0, lambda uv, v: self.bilinear(uv, empty0, l0u),
                                  lambda uv, v: v, (uv, v0))
-                v1 = self.branch(run1 & (wsum1 <= 0), lambda uv, v: self.bilinear(uv, True, l1u),
+                empty1 = run1 & (wsum1 <= 0)
+                v1 = self.branch(empty1, lambda uv, v: self.bilinear(uv, empty1, l1u),
                                  lambda uv, v: v, (uv, v1))
             return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)
 
@@ -566,7 +571,7 @@ class Lookups:
             return self.zero(), mi.UInt32(0)
 
         value, count = self.branch(run, levels, no_levels, (uv, e.major, e.minor, e.cos, e.sin, l0, t))
-        value = self.branch(magnify, lambda uv, v: self.bilinear(uv, True), lambda uv, v: v,
+        value = self.branch(magnify, lambda uv, v: self.bilinear(uv, magnify), lambda uv, v: v,
                             (uv, value))
         value = dr.select(at_top, self.coarsest(at_top), value)
         level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
@@ -793,9 +798,11 @@ class Lookups:
             # A support that holds (almost) no weight: bilinear at that level.
             v0 = ref0 + acc0 / dr.select(wsum0 > 1e-6, wsum0, 1.0)
             v1 = ref1 + acc1 / dr.select(wsum1 > 1e-6, wsum1, 1.0)
-            v0 = self.branch(run0 & (wsum0 <= 1e-6), lambda uv, v: self.bilinear(uv, True, l0u),
+            empty0 = run0 & (wsum0 <= 1e-6)
+            v0 = self.branch(empty0, lambda uv, v: self.bilinear(uv, empty0, l0u),
                              lambda uv, v: v, (uv, v0))
-            v1 = self.branch(run1 & (wsum1 <= 1e-6), lambda uv, v: self.bilinear(uv, True, l1u),
+            empty1 = run1 & (wsum1 <= 1e-6)
+            v1 = self.branch(empty1, lambda uv, v: self.bilinear(uv, empty1, l1u),
                              lambda uv, v: v, (uv, v1))
             return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)
 
@@ -803,7 +810,7 @@ class Lookups:
             return self.zero(), mi.UInt32(0)
 
         value, count = self.branch(run, levels, no_levels, (uv, l0, t))
-        value = self.branch(magnify, lambda uv, v: self.bilinear(uv, True), lambda uv, v: v,
+        value = self.branch(magnify, lambda uv, v: self.bilinear(uv, magnify), lambda uv, v: v,
                             (uv, value))
         value = dr.select(at_top, self.coarsest(at_top), value)
         level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
