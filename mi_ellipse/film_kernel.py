@@ -19,19 +19,21 @@ pixel it is the tent itself; for Mitsuba's default ``gaussian`` it is a
 cardinal-like kernel (about 1 in the passband, 0.5 at the pixel Nyquist rate,
 zero near one pixel, small negative lobes beyond).
 
-:func:`lattice_kernel` solves this numerically from any filter's ``eval``
-(FFT on a fine grid; ``D`` summed exactly over the lattice), where ``D``
-vanishes it keeps ``K D`` at most ``F`` (those frequencies are ones the film
-itself removes), and truncates the kernel to the shortest support whose
-splat identity holds to :data:`IDENTITY_TOLERANCE`. :class:`AxisTable`
+:func:`lattice_kernel` solves this numerically from any filter's ``eval``:
+the least-squares kernel (piecewise linear on TABLE_STEPS nodes a stratum,
+lightly smoothed) of the splat identity on a fine grid of y, among supports
+of 1/2 to MAX_SUPPORT strata the shortest whose identity holds to
+:data:`IDENTITY_TOLERANCE` (an FFT of K = C F / D was tried first: for even
+``n`` D vanishes at the lattice's Nyquist rate, and the regularised kernels
+missed the identity by 5-25%). :class:`AxisTable`
 tabulates it in *stratum units* (the integrator scales the uv partials by the
 stratum size) for a range of blurs by a triangle: a texel's weight is the kernel
 blurred by the texel's own reconstruction (its tent, or its box extent on
 coarser levels) projected onto the screen axis, so that a box kernel's edge
 is integrated over each texel instead of point-sampled.
 
-Pure numpy: the tables are built once per (filter, strata) and uploaded by
-:mod:`mi_ellipse.filters`.
+Pure numpy: the tables are built once per (filter, strata), LOOKUP_STEPS
+samples a stratum, and uploaded by :mod:`mi_ellipse.filters`.
 """
 from __future__ import annotations
 
