@@ -350,6 +350,37 @@ class Lookups:
             label=label, max_iterations=_SUM_LOOP)
         return state[3], state[4], (state[5] if self.count_texels else 0)
 
+    def slot_indices(self, offset, stride_s, stride_t, ns, nt, inv_ns, inv_nt, unroll):
+        """``indices(s, t)``: the texel indices of an iteration's ``unroll``
+        slots, s to s + unroll - 1 on line t of a level (``offset``, strides
+        and sizes along the span axis s and the line axis t). Inside the
+        level (the common case) they are consecutive texels of the line; a
+        span that runs over the level's edge wraps (repeat, mirror) or is
+        clamped per slot. The edge case is a symbolic branch, which a SIMD
+        packet with no such lane skips: inside, a slot costs an add instead
+        of a wrap, a conversion and a multiply, and the line no wrap at all."""
+        last = float(unroll - 1)
+        offsets = [None] + [stride_s * k for k in range(1, unroll)]
+
+        def edge_indices(s, t):
+            line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
+            sw = self.wrap(s, ns, inv_ns)
+            out = [line + mi.UInt32(sw) * stride_s]
+            for k in range(1, unroll):
+                sw = self.step_wrapped(sw, s + float(k), ns, inv_ns)
+                out.append(line + mi.UInt32(sw) * stride_s)
+            return tuple(out)
+
+        def inner_indices(s, t):
+            first = offset + mi.UInt32(t) * stride_t + mi.UInt32(s) * stride_s
+            return (first,) + tuple(first + offsets[k] for k in range(1, unroll))
+
+        def indices(s, t):
+            # (In [0, n) every wrap mode is the identity.)
+            edge = (t < 0.0) | (t >= nt) | (s < 0.0) | (s + last >= ns)
+            return self.branch(edge, edge_indices, inner_indices, (s, t))
+        return indices
+
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
         centres lie inside the (clamped) ellipse ``e``, visiting only its
@@ -437,27 +468,8 @@ class Lookups:
         if recurrence:
             steps = [None, None] + [exp2_clamped(qa * float(2 * k)) for k in range(1, _UNROLL - 1)]
 
-        # Texel indices of an iteration's slots. Inside the level (the common
-        # case) they are consecutive texels of the line; a span that runs
-        # over the level's edge wraps (repeat, mirror) or is clamped per
-        # slot. The edge case is a symbolic branch, which a SIMD packet with
-        # no such lane skips: inside, a slot costs an add instead of a wrap,
-        # a conversion and a multiply, and the line no wrap at all.
-        last = float(_UNROLL - 1)
-        offsets = [None] + [stride_s * k for k in range(1, _UNROLL)]
-
-        def edge_indices(s, t):
-            line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
-            sw = self.wrap(s, ns, inv_ns)
-            out = [line + mi.UInt32(sw) * stride_s]
-            for k in range(1, _UNROLL):
-                sw = self.step_wrapped(sw, s + float(k), ns, inv_ns)
-                out.append(line + mi.UInt32(sw) * stride_s)
-            return tuple(out)
-
-        def inner_indices(s, t):
-            first = offset + mi.UInt32(t) * stride_t + mi.UInt32(s) * stride_s
-            return (first,) + tuple(first + offsets[k] for k in range(1, _UNROLL))
+        indices_of = self.slot_indices(offset, stride_s, stride_t, ns, nt, inv_ns, inv_nt,
+                                       _UNROLL)
 
         def visit(s, s_end, t, acc, wsum, count):
             # _UNROLL texels of the span per iteration: the per-iteration
@@ -465,9 +477,7 @@ class Lookups:
             # at the price of (_UNROLL - 1) / 2 masked slots per span.
             dt = t - ct
             q_line, qb_line = qc * dt * dt, qb * dt
-            # (In [0, n) every wrap mode is the identity.)
-            edge = (t < 0.0) | (t >= nt) | (s < 0.0) | (s + last >= ns)
-            indices = self.branch(edge, edge_indices, inner_indices, (s, t))
+            indices = indices_of(s, t)
             if recurrence:
                 ds = s - cs
                 gauss = exp2_clamped(dr.fma(dr.fma(qa, ds, qb_line), ds, q_line))
@@ -718,21 +728,22 @@ class Lookups:
         t_end = dr.floor(ct + et)
         ref = dr.detach(self.fetch(dr.round(cx), dr.round(cy), table, active))
 
+        indices_of = self.slot_indices(offset, stride_s, stride_t, ns, nt, inv_ns, inv_nt,
+                                       _FILM_UNROLL)
+
         def visit(s, s_end, t, acc, wsum, count):
             # _FILM_UNROLL texels of the span per iteration: the line's wrap,
             # the next span and the loop test are shared by them.
             dt = t - ct
-            line = offset + mi.UInt32(self.wrap(t, nt, inv_nt)) * stride_t
+            indices = indices_of(s, t)
             ds = s - cs
             px, py = dr.fma(msx, ds, mtx * dt), dr.fma(msy, ds, mty * dt)
-            sw = self.wrap(s, ns, inv_ns)
             for k in range(_FILM_UNROLL):
                 if k:
                     px, py = px + msx, py + msy
-                    sw = self.step_wrapped(sw, s + float(k), ns, inv_ns)
                 inside = s + float(k) <= s_end
                 w = dr.select(inside, weight_x(px) * weight_y(py), 0.0)
-                texel = self.gather_index(line + mi.UInt32(sw) * stride_s, inside & (w != 0.0))
+                texel = self.gather_index(indices[k], inside & (w != 0.0))
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
                 if count:
