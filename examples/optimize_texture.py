@@ -3,8 +3,14 @@
 
 The scene is ``scenes/plane.xml`` as it is (an emissive plane to the horizon,
 ``ellipse_path``, box pixels), at a smaller film. The target is its converged
-image: the true texture looked up ``bilinear`` at 64 jittered samples per
+image: the true texture looked up ``bilinear`` at 1024 jittered samples per
 pixel (the mean radiance over each pixel, what supersampling converges to).
+With a 64-spp target the fit's texture error rose again after its minimum
+(0.207 at iteration 71, 0.211 at 150): the target's own noise was most of
+the truth's image loss (1.98e-3 against 5.2e-4 at 1024 spp), and with more
+texels (256^2) than pixels (128 x 96) the fit learnt that noise, its image
+loss going below the truth's (1.46e-3). At 1024 spp the error falls to the
+last iteration.
 Starting from grey, ``mi.ad.Adam`` fits the texels (``data`` of the
 ``ellipse_bitmap``) to it from 1-spp renders, once with ``filter_type=ewa``
 (the footprint-filtered lookup, samples at pixel centres) and once with
@@ -100,7 +106,7 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=150)
     ap.add_argument("--res", type=int, default=128, help="film width (height 3/4 of it)")
     ap.add_argument("--lr", type=float, default=0.02)
-    ap.add_argument("--reference-spp", type=int, default=64)
+    ap.add_argument("--reference-spp", type=int, default=1024)
     ap.add_argument("--jitter", action="store_true",
                     help="EWA at jittered sample positions (no film kernel)")
     ap.add_argument("--out", type=Path, default=OUT)
