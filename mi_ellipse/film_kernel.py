@@ -73,7 +73,14 @@ def blur_row(sigma):
 #: 2e-3): accuracy first.
 IDENTITY_TOLERANCE = 1e-2
 #: Longest kernel support (half-width in strata) tried: it bounds the loop.
-MAX_SUPPORT = 3.0
+#: At 3 the gaussian film's kernel for 2 strata an axis stopped at 1.1e-2
+#: (its lattice misses the identity at its Nyquist rate; 3.5 gets 9.6e-3),
+#: and 4 spp (2 x 2) was worse than 3 (3 x 1) on three bench scenes; at 4
+#: (mi-ellipse bench, gaussian film, 4 spp texture-only RMSE) the tunnel went
+#: 0.0032 -> 0.0019, the mirror 0.0028 -> 0.0020, the plane 0.0033 ->
+#: 0.0027. Filters whose identity no support meets (the tent for even
+#: strata) take the longest, so it is not larger.
+MAX_SUPPORT = 4.0
 
 _FINE = 64                        # identity test points per stratum
 _SMOOTHNESS = 1e-3                # weight of the kernel's curvature penalty
