@@ -231,6 +231,10 @@ class AxisTable:
         self.size = len(grid)
         rows = [blurred(u, k, sigma, grid) for sigma in self.blurs]
         self.values = np.asarray(rows, np.float32)
+        # d/du of each row: the first-order term of a texel footprint's
+        # screen-space covariance across the two axes (Lookups.film_level).
+        self.derivatives = np.gradient(np.asarray(rows, np.float64), self.step,
+                                       axis=1).astype(np.float32)
         h = u[1] - u[0]
         # Negative mass relative to the integral: how far a lookup may leave
         # the texels' [min, max] (as a film's own negative lobes do).
@@ -301,8 +305,11 @@ class FilmKernel:
         self.aspect = max(self.strata) / min(self.strata)
         self.eccentricity_scale = max(self.aspect, math.sqrt(self.strata[0] * self.strata[1]))
         self.name = name
-        self.flat = np.concatenate([x.values.ravel(), y.values.ravel()]).astype(np.float32)
+        self.flat = np.concatenate([x.values.ravel(), y.values.ravel(),
+                                    x.derivatives.ravel(), y.derivatives.ravel()]).astype(np.float32)
         self.y_offset = x.values.size
+        self.dx_offset = x.values.size + y.values.size
+        self.dy_offset = self.dx_offset + x.values.size
         self._jit = None
 
     def buffer(self, float_type):

@@ -652,7 +652,7 @@ class Lookups:
         # Per axis, what weighs a texel: a box's closed form needs the
         # triangle's half-width; a table kernel the start of the row nearest
         # to this lookup's blur (rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2).
-        def axis_weight(blur, tab, start):
+        def axis_weight(blur, tab, start, dstart):
             if tab.is_box:
                 # The stratum's box blurred by the triangle of half-width
                 # ``half``: the triangle's CDF differenced at the box's edges,
@@ -666,13 +666,27 @@ class Lookups:
                     x = dr.clip(x, -half, half)
                     lo, hi = x + half, half - x
                     return dr.select(x < 0.0, lo * lo * inv, 1.0 - hi * hi * inv)
-                return lambda p: cdf(p + 0.5) - cdf(p - 0.5)
+
+                def pdf(x):
+                    return dr.maximum(half - dr.abs(x), 0.0) * (2.0 * inv)
+                return (lambda p: cdf(p + 0.5) - cdf(p - 0.5),
+                        lambda p: pdf(p + 0.5) - pdf(p - 0.5))
             r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
                            float(BLUR_ROWS - 1))
-            base = start + mi.UInt32(dr.round(r)) * tab.size
-            return lambda p: self._kernel_at(buf, p, tab.extent, tab.size, base)
-        weight_x = axis_weight(blur_x, kx_tab, 0)
-        weight_y = axis_weight(blur_y, ky_tab, kernel.y_offset)
+            row = mi.UInt32(dr.round(r)) * tab.size
+            base, dbase = start + row, dstart + row
+            return (lambda p: self._kernel_at(buf, p, tab.extent, tab.size, base),
+                    lambda p: self._kernel_at(buf, p, tab.extent, tab.size, dbase))
+        weight_x, slope_x = axis_weight(blur_x, kx_tab, 0, kernel.dx_offset)
+        weight_y, slope_y = axis_weight(blur_y, ky_tab, kernel.y_offset, kernel.dy_offset)
+        # The texel's reconstruction seen in screen space has covariance
+        # var M M^T; the rows hold its two variances, and its covariance
+        # across the axes enters to first order as cov kx'(s_x) ky'(s_y).
+        cov = var * dr.fma(m00, m10, m01 * m11)
+        # A kernel without negative lobes (the box) keeps non-negative
+        # weights: where the texel is large against the kernel the first-order
+        # term overshoots (a 1x7 texture's lookup left the texels' range).
+        positive = kx_tab.negative_mass == 0.0 and ky_tab.negative_mass == 0.0
         rx = dr.minimum(kx_tab.support + math.sqrt(6.0) * blur_x, kx_tab.extent)
         ry = dr.minimum(ky_tab.support + math.sqrt(6.0) * blur_y, ky_tab.extent)
         # Half-extents of the support's bounding box (level texels).
@@ -742,7 +756,10 @@ class Lookups:
                 if k:
                     px, py = px + msx, py + msy
                 inside = s + float(k) <= s_end
-                w = dr.select(inside, weight_x(px) * weight_y(py), 0.0)
+                w = dr.fma(cov * slope_x(px), slope_y(py), weight_x(px) * weight_y(py))
+                if positive:
+                    w = dr.maximum(w, 0.0)
+                w = dr.select(inside, w, 0.0)
                 texel = self.gather_index(indices[k], inside & (w != 0.0))
                 acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w

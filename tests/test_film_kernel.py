@@ -143,14 +143,16 @@ def random_jacobians(rng, n, min_minor, max_major, max_ecc=8.0):
 def test05_level0_matches_integrated_bilinear(variant_llvm_ad_rgb, name, wrap):
     """Level 0 (max_minor_texels large), eccentricity up to 8, minor axis
     of >= 4 texels per stratum: the lookup equals the bilinear texture
-    integrated over the kernel to 1e-3 of the texture's range (the box:
-    5e-3, see below).
+    integrated over the kernel to 1e-3 of the texture's range.
 
-    The lookup weighs each texel by the kernel blurred with a Gaussian of
-    the variance of the texel's tent projected on each screen axis; for
-    smooth kernels that is exact to second order, for the box's edges it
-    is not (measured, max error over 40 lookups: 3.7e-3 at 4 texels per
-    stratum, 1.8e-3 at 8, halving as the texel count doubles)."""
+    The lookup weighs each texel by the kernel blurred with the screen-space
+    covariance of the texel's tent: per axis its variance (the tables'
+    rows) and, to first order, its covariance across the axes (cov kx'
+    ky'). Without that cross term (measured, max error over 24 lookups, at
+    4 texels per stratum: box 1.9e-3, gaussian 0.9e-3, lanczos 0.9e-3, and
+    2.3e-3 with clamp wrap, where a lookup past a corner saw the most
+    rotated texels; with it 0.8e-3, 0.4e-3, 0.3e-3 and 0.6e-3) this test
+    had to allow 5e-3 for the box."""
     rng = np.random.default_rng(5)
     data = rng.random((H, W, 3)).astype(np.float32)
     tex = _texture(data, wrap)
@@ -162,9 +164,7 @@ def test05_level0_matches_integrated_bilinear(variant_llvm_ad_rgb, name, wrap):
     got = evaluate(tex, uv, jac)
     want = np.array([oracle(data, uv[i], jac[i], kernel, wrap) for i in range(n)])
     err = np.max(np.abs(got - want))
-    # (clamp: up to 2.3e-3 measured, at a lookup centred past the corner whose
-    # support holds the corner: not understood yet, see the closing note)
-    assert err <= (5e-3 if name == "box" else 1e-3 if wrap == "repeat" else 2.5e-3), err
+    assert err <= 1e-3, err
 
 
 def test06_without_a_kernel_is_gaussian_ewa(variant_llvm_ad_rgb):
