@@ -215,7 +215,12 @@ def _define_class():
         reconstruction seen along that axis (the tent of the bilinear
         interpolant at level 0, the texel's box on coarser levels, which
         already average their area): a box kernel's edge is integrated over
-        the texel, not point-sampled. The support, a parallelogram of
+        the texel, not point-sampled. That reconstruction seen in screen
+        space also has a covariance across the two axes (rotated
+        footprints), which enters to first order as ``cov kx'(s_x)
+        ky'(s_y)``: it took the tunnel's 1-spp error with a box film from
+        0.0083 to 0.0047 and the zone plate's texture-only error from 0.0035
+        to 0.0007 (``mi-ellipse bench``). The support, a parallelogram of
         half-widths Rx, Ry (the kernel's, plus that blur; Rx = 2.5 + 0.4 for
         the gaussian film at 1 spp, 0.5 + 0.4 for a box) is visited by spans
         as above; ``max_eccentricity`` is scaled by a = max(nx / ny,
