@@ -53,8 +53,10 @@ _RECURRENCE_MAX_ALPHA = 20.0
 # 72, 77 ms per 10^6 with an exp2 per texel; with the weight recurrence and
 # consecutive indices 4, 5, 6, 8 gave 61, 60, 63, 65 ms).
 _UNROLL = 4
-# The same for the film kernel's loop (two table lookups a texel; 2 x 10^5
-# random footprints, gaussian film: 1, 2, 4, 8 gave 945, 717, 638, 664 ms).
+# The same for the film kernel's loop (measured when a texel took two
+# interpolated table lookups; 2 x 10^5 random footprints, gaussian film: 1,
+# 2, 4, 8 gave 945, 717, 638, 664 ms; with today's four nearest-sample
+# lookups 4 and 8 were within noise at 1024x768).
 _FILM_UNROLL = 4
 # Width of the film kernel's level blend (in levels, around the midpoint
 # between two levels; 1: the whole level, trilinear). Outside it one level
