@@ -383,6 +383,35 @@ class Lookups:
             return self.branch(edge, edge_indices, inner_indices, (s, t))
         return indices
 
+    def shrink_single_texel_axes(self, lvl, table, width_per_extent, height_per_extent):
+        """Per-axis factors (<= 1) that shrink a footprint on a level that
+        has shrunk to one texel along an axis (the 17x1 level of a 4097x3
+        texture), which no longer halves the footprint there: without them
+        EWA's ellipse spanned hundreds of rows of a one-row level (1.6 M
+        texels a lookup), the film kernel's support thousands (2.1 M). Such
+        an axis is shrunk to its extent on a power-of-two pyramid, never
+        below the level's size (the footprint still covers a period): the
+        loop bound holds. A no-op on power-of-two textures and wherever the
+        footprint fits in the level. ``*_per_extent``: the level's size over
+        the footprint's half-extent along that axis."""
+        _, _, _, inv_w, inv_h = table
+        nominal = self.nominal_scale(lvl)
+        return (dr.minimum(1.0, dr.maximum(nominal * self.w0 * inv_w, width_per_extent)),
+                dr.minimum(1.0, dr.maximum(nominal * self.h0 * inv_h, height_per_extent)))
+
+    def level_value(self, uv, ref, acc, wsum, empty_below, run, level, fallback=True):
+        """A level's average, ``ref + acc / wsum``; where the footprint
+        holds (almost) no weight (``wsum <= empty_below``, ``run`` lanes),
+        the bilinear lookup at that level instead (only those lanes gather:
+        on the select path of :meth:`branch` the others would read four
+        texels and, in reverse mode, scatter zero adjoints to them)."""
+        value = ref + acc / dr.select(wsum > empty_below, wsum, 1.0)
+        if not fallback:
+            return value
+        empty = run & (wsum <= empty_below)
+        return self.branch(empty, lambda uv, v: self.bilinear(uv, empty, level),
+                           lambda uv, v: v, (uv, value))
+
     def ewa_level(self, uv, e, lvl, alpha, reconstruction, active):
         """Truncated-Gaussian average of the texels of level ``lvl`` whose
         centres lie inside the (clamped) ellipse ``e``, visiting only its
@@ -393,16 +422,8 @@ class Lookups:
         width, height, offset, inv_w, inv_h = table
         sxx, sxy, syy = level_covariance(e, width / self.w0, height / self.h0,
                                          reconstruction)
-        # A level that has shrunk to one texel along an axis (the 17x1 level
-        # of a 4097x3 texture) no longer halves the footprint there, and the
-        # ellipse spanned hundreds of rows of a one-row level (1.6 M texels
-        # per lookup). Such an axis is shrunk to its extent on a power-of-two
-        # pyramid, never below the level's size (it still covers a period):
-        # the loop bound holds. A no-op on power-of-two textures and
-        # wherever the ellipse fits in the level.
-        nominal = self.nominal_scale(lvl)
-        kx = dr.minimum(1.0, dr.maximum(nominal * self.w0 * inv_w, width * dr.rsqrt(sxx)))
-        ky = dr.minimum(1.0, dr.maximum(nominal * self.h0 * inv_h, height * dr.rsqrt(syy)))
+        kx, ky = self.shrink_single_texel_axes(lvl, table, width * dr.rsqrt(sxx),
+                                               height * dr.rsqrt(syy))
         sxx, sxy, syy = sxx * (kx * kx), sxy * (kx * ky), syy * (ky * ky)
         det = dr.maximum(dr.fma(sxx, syy, -(sxy * sxy)), 1e-20)
         inv_det = dr.rcp(det)
@@ -563,20 +584,14 @@ class Lookups:
             ref0, acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
             run1 = run & (t > 0)
             ref1, acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
-            v0 = ref0 + acc0 / dr.select(wsum0 > 0, wsum0, 1.0)
-            v1 = ref1 + acc1 / dr.select(wsum1 > 0, wsum1, 1.0)
-            if not self.always_hits:
-                # An ellipse that catches no texel centre (possible only with
-                # reconstruction <= 1/2 and a tiny minor radius) falls back to
-                # bilinear. With more, the ellipse holds a disc of radius > 0.71
-                # texel, which always holds a texel centre: no fallback traced
-                # (were one missed, the value would be the centre's texel).
-                empty0 = run & (wsum0 <= 0)
-                v0 = self.branch(empty0, lambda uv, v: self.bilinear(uv, empty0, l0u),
-                                 lambda uv, v: v, (uv, v0))
-                empty1 = run1 & (wsum1 <= 0)
-                v1 = self.branch(empty1, lambda uv, v: self.bilinear(uv, empty1, l1u),
-                                 lambda uv, v: v, (uv, v1))
+            # An ellipse that catches no texel centre (possible only with
+            # reconstruction <= 1/2 and a tiny minor radius) falls back to
+            # bilinear. With more, the ellipse holds a disc of radius > 0.71
+            # texel, which always holds a texel centre: no fallback traced
+            # (were one missed, the value would be the centre's texel).
+            fallback = not self.always_hits
+            v0 = self.level_value(uv, ref0, acc0, wsum0, 0.0, run, l0u, fallback)
+            v1 = self.level_value(uv, ref1, acc1, wsum1, 0.0, run1, l1u, fallback)
             return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)
 
         def no_levels(uv, major, minor, cos, sin, l0, t):
@@ -630,18 +645,11 @@ class Lookups:
         # Maps at this level: texel sizes grow by w0 / width per axis.
         sx, sy = width / self.w0, height / self.h0
         (f00, f01), (f10, f11) = fwd
-        # A level that has shrunk to one texel along an axis (the 17x1 level
-        # of a 4097x3 texture) no longer halves the footprint there: the
-        # support spanned thousands of rows of a one-row level (2.1 million
-        # texels in one lookup). As in ewa_level, such an axis is shrunk to
-        # its extent on a power-of-two pyramid, never below the level's size
-        # (the unblurred support still covers a period). A no-op on
-        # power-of-two textures and wherever the support fits in the level.
-        nominal = self.nominal_scale(lvl)
+        # (The unblurred support's half-extents, level texels.)
         hx = dr.fma(dr.abs(f00), kx_tab.support, dr.abs(f01) * ky_tab.support) * sx
         hy = dr.fma(dr.abs(f10), kx_tab.support, dr.abs(f11) * ky_tab.support) * sy
-        sx = sx * dr.minimum(1.0, dr.maximum(nominal * self.w0 * inv_w, width / hx))
-        sy = sy * dr.minimum(1.0, dr.maximum(nominal * self.h0 * inv_h, height / hy))
+        kx, ky = self.shrink_single_texel_axes(lvl, table, width / hx, height / hy)
+        sx, sy = sx * kx, sy * ky
         f00, f01, f10, f11 = f00 * sx, f01 * sx, f10 * sy, f11 * sy
         (m00, m01), (m10, m11) = inv
         m00, m10, m01, m11 = m00 / sx, m10 / sx, m01 / sy, m11 / sy
@@ -826,14 +834,8 @@ class Lookups:
             ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run0)
             ref1, acc1, wsum1, n1 = self.film_level(uv, fwd, inv, l1u, kernel, run1)
             # A support that holds (almost) no weight: bilinear at that level.
-            v0 = ref0 + acc0 / dr.select(wsum0 > 1e-6, wsum0, 1.0)
-            v1 = ref1 + acc1 / dr.select(wsum1 > 1e-6, wsum1, 1.0)
-            empty0 = run0 & (wsum0 <= 1e-6)
-            v0 = self.branch(empty0, lambda uv, v: self.bilinear(uv, empty0, l0u),
-                             lambda uv, v: v, (uv, v0))
-            empty1 = run1 & (wsum1 <= 1e-6)
-            v1 = self.branch(empty1, lambda uv, v: self.bilinear(uv, empty1, l1u),
-                             lambda uv, v: v, (uv, v1))
+            v0 = self.level_value(uv, ref0, acc0, wsum0, 1e-6, run0, l0u)
+            v1 = self.level_value(uv, ref1, acc1, wsum1, 1e-6, run1, l1u)
             return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)
 
         def no_levels(uv, l0, t):
