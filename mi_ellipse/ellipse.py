@@ -99,24 +99,34 @@ def ellipse_axes(a: mi.Vector2f, b: mi.Vector2f) -> Ellipse:
     return Ellipse(major, minor, cos, sin, valid & logical_not(overflow), huge | overflow)
 
 
+def texel_map(duv_dx, duv_dy, to_uv, width: float, height: float, scale=1.0):
+    """The uv partials (per pixel or stratum step) through ``to_uv``'s linear
+    part in level-0 texels of a ``width`` x ``height`` texture, times
+    ``scale``: ``(a, b, undefined, infinite)``, the map's columns and where
+    it is undefined (NaN) or infinite.
+
+    Both are decided on the raw partials: ``to_uv``'s product can turn an
+    infinite one into NaN (0 * inf), and finite ones near FLT_MAX into inf or
+    NaN (inf - inf) by overflow, which is the infinite case too."""
+    dx = to_uv @ mi.Vector2f(duv_dx)
+    dy = to_uv @ mi.Vector2f(duv_dy)
+    a = mi.Vector2f(dx.x * width * scale, dx.y * height * scale)
+    b = mi.Vector2f(dy.x * width * scale, dy.y * height * scale)
+    undefined = _any_nan(duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
+    infinite = logical_not(undefined) & (dr.isinf(duv_dx.x) | dr.isinf(duv_dx.y) |
+                                         dr.isinf(duv_dy.x) | dr.isinf(duv_dy.y) |
+                                         _any_nan(a.x, a.y, b.x, b.y))
+    return a, b, undefined, infinite
+
+
 def footprint(duv_dx, duv_dy, to_uv, width: float, height: float, radius) -> Ellipse:
     """The footprint ellipse in level-0 texels of a ``width`` x ``height``
     texture: the circle of ``radius`` pixels mapped by the uv partials (per
-    pixel step), then by ``to_uv``'s linear part.
-
-    Whether it is undefined (NaN) or infinite is decided on the raw partials:
-    ``to_uv``'s product can turn an infinite one into NaN (0 * inf), and
-    finite ones near FLT_MAX into inf or NaN (inf - inf) by overflow, which
-    is the infinite case too."""
-    dx = to_uv @ mi.Vector2f(duv_dx)
-    dy = to_uv @ mi.Vector2f(duv_dy)
-    a = mi.Vector2f(dx.x * width * radius, dx.y * height * radius)
-    b = mi.Vector2f(dy.x * width * radius, dy.y * height * radius)
+    pixel step), then by ``to_uv``'s linear part (:func:`texel_map`, which
+    also says where it is undefined or infinite)."""
+    a, b, undefined, infinite = texel_map(duv_dx, duv_dy, to_uv, width, height, radius)
     e = ellipse_axes(a, b)
-    part_nan = _any_nan(duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
-    part_inf = logical_not(part_nan) & (dr.isinf(duv_dx.x) | dr.isinf(duv_dx.y) |
-                                        dr.isinf(duv_dy.x) | dr.isinf(duv_dy.y))
-    huge = part_inf | (logical_not(part_nan) & (e.huge | _any_nan(a.x, a.y, b.x, b.y)))
+    huge = infinite | (logical_not(undefined) & e.huge)
     return Ellipse(e.major, e.minor, e.cos, e.sin, e.valid & logical_not(huge), huge)
 
 

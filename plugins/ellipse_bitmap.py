@@ -10,7 +10,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_ellipse.ellipse import ellipse_axes, footprint, known_zero, logical_not, with_stand_in
+from mi_ellipse.ellipse import (ellipse_axes, footprint, known_zero, logical_not, texel_map,
+                                with_stand_in)
 from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
@@ -412,15 +413,13 @@ def _define_class():
                 # the filter is then not even traced.)
                 value = lk.bilinear(uv, good)
             elif ft == "ewa" and self.kernel == "film" and self.film_kernel is not None:
-                # The film's kernel: the Jacobian in level-0 texels per stratum.
-                w, h = float(self.pyramid.width), float(self.pyramid.height)
-                dx = self._to_uv @ mi.Vector2f(duv_dx)
-                dy = self._to_uv @ mi.Vector2f(duv_dy)
-                a, b = mi.Vector2f(dx.x * w, dx.y * h), mi.Vector2f(dy.x * w, dy.y * h)
-                parts = (duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
-                nan = dr.isnan(parts[0]) | dr.isnan(parts[1]) | dr.isnan(parts[2]) | dr.isnan(parts[3])
-                inf = dr.isinf(parts[0]) | dr.isinf(parts[1]) | dr.isinf(parts[2]) | dr.isinf(parts[3])
-                a = dr.select(nan, mi.Vector2f(dr.nan), dr.select(inf, mi.Vector2f(dr.inf), a))
+                # The film's kernel: the Jacobian in level-0 texels per stratum,
+                # undefined (NaN: bilinear) or infinite (the mean) as for EWA.
+                a, b, undefined, infinite = texel_map(
+                    duv_dx, duv_dy, self._to_uv, float(self.pyramid.width),
+                    float(self.pyramid.height))
+                a = dr.select(undefined, mi.Vector2f(dr.nan),
+                              dr.select(infinite, mi.Vector2f(dr.inf), a))
                 value, level, count = lk.film(uv, a, b, self.film_kernel, self._params, good)
                 if count_texels:  # footprint_info: the map's semi-axes
                     e = ellipse_axes(a, b)

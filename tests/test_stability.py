@@ -703,6 +703,27 @@ def test27_film_kernels_adversarial(variant_llvm_ad_rgb, name):
             np.testing.assert_array_equal(evaluate(tex, uv, jac), np.tile(data[0, 0], (len(uv), 1)))
 
 
+@pytest.mark.parametrize("name", ["box", "gaussian"])
+def test27b_film_kernel_to_uv_overflow_is_the_mean(variant_llvm_ad_rgb, name):
+    """Finite partials near FLT_MAX that a rotating, scaling ``to_uv``
+    overflows are the infinite footprint, the texture's mean, for
+    kernel=film as for kernel=gaussian: both classify the map with
+    ellipse.texel_map. (Session 3 suspected inf - inf = NaN here, which
+    would have been the undefined case, bilinear; the product is computed
+    with FMAs and gives inf, in scalar_rgb too.)"""
+    from mi_ellipse.bench.selftest import film_texture
+    data = np.random.default_rng(3).random((8, 8, 3)).astype(np.float32)
+    to_uv = mi.ScalarTransform4f().rotate([0, 0, 1], 45).scale([10, 10, 1])
+    jac = np.tile(np.array([[3e38, 3e38, 3e38, -3e38]], np.float32), (4, 1))
+    uv = np.random.default_rng(4).uniform(0, 1, (4, 2)).astype(np.float32)
+    film = film_texture(data, name, wrap_mode="repeat", to_uv=to_uv, raw=True)
+    gauss = mi.load_dict(dict(type="ellipse_bitmap", data=mi.TensorXf(data), raw=True,
+                              filter_type="ewa", kernel="gaussian", to_uv=to_uv))
+    mean = film.pyramid.levels[-1].reshape(-1)
+    for tex in (film, gauss):
+        np.testing.assert_allclose(evaluate(tex, uv, jac), np.tile(mean, (4, 1)), atol=1e-6)
+
+
 def test28_film_range_check_has_teeth(variant_llvm_ad_rgb, monkeypatch):
     """The widened range is the kernel's: tent at 2x1 strata has per-axis
     negative masses 0.39 and 0, box none; tent's lookups of a step ring past
