@@ -233,8 +233,9 @@ class AxisTable:
         self.values = np.asarray(rows, np.float32)
         # d/du of each row: the first-order term of a texel footprint's
         # screen-space covariance across the two axes (Lookups.film_level).
-        self.derivatives = np.gradient(np.asarray(rows, np.float64), self.step,
-                                       axis=1).astype(np.float32)
+        # None for the box, whose lookups differentiate its closed form.
+        self.derivatives = None if self.is_box else np.gradient(
+            np.asarray(rows, np.float64), self.step, axis=1).astype(np.float32)
         h = u[1] - u[0]
         # Negative mass relative to the integral: how far a lookup may leave
         # the texels' [min, max] (as a film's own negative lobes do).
@@ -305,11 +306,13 @@ class FilmKernel:
         self.aspect = max(self.strata) / min(self.strata)
         self.eccentricity_scale = max(self.aspect, math.sqrt(self.strata[0] * self.strata[1]))
         self.name = name
-        self.flat = np.concatenate([x.values.ravel(), y.values.ravel(),
-                                    x.derivatives.ravel(), y.derivatives.ravel()]).astype(np.float32)
+        parts = [x.values, y.values] + [t.derivatives for t in (x, y) if t.derivatives is not None]
+        self.flat = np.concatenate([p.ravel() for p in parts]).astype(np.float32)
         self.y_offset = x.values.size
+        # (Derivative rows exist for continuous kernels only; a box axis's
+        # offsets are never read.)
         self.dx_offset = x.values.size + y.values.size
-        self.dy_offset = self.dx_offset + x.values.size
+        self.dy_offset = self.dx_offset + (0 if x.derivatives is None else x.derivatives.size)
         self._jit = None
 
     def buffer(self, float_type):
