@@ -58,6 +58,16 @@ LOOKUP_STEPS = 256
 #: the texel's tent: bilinear interpolation); beyond, lookups magnify.
 BLUR_ROWS = 33
 BLUR_MAX = 4.0
+#: The level of a kernel without a box's edge (every film but ``box``) is
+#: chosen for this many texels on a stratum's minor radius per
+#: ``max_minor_texels``: such a kernel passes little above the pixel's
+#: Nyquist rate (the gaussian film's 1-spp kernel: 0.08 at 0.75 cycles per
+#: pixel) and needs fewer texels. Measured (``mi-ellipse bench``, gaussian
+#: film, 1 spp, texture-only RMSE, 1 / 0.7 / 0.5): plane 0.0055 / 0.0055 /
+#: 0.0057, zone plate 0.0030 / 0.0030 / 0.0063, tunnel 0.0038 / 0.0044 /
+#: 0.0052, mirror 0.0031 / 0.0034 / 0.0043, for 0.6x (0.7) and 0.4x (0.5)
+#: the time at 256x192; 2 to 4 spp changed by at most 3e-4.
+SMOOTH_LEVEL_TEXELS = 0.7
 
 
 def blur_row(sigma):
@@ -305,6 +315,11 @@ class FilmKernel:
         # 16 spp: 0.0109, 0.0062, 0.0052, 0.0043, 0.0042, 0.0039).
         self.aspect = max(self.strata) / min(self.strata)
         self.eccentricity_scale = max(self.aspect, math.sqrt(self.strata[0] * self.strata[1]))
+        # Texels on a stratum's minor radius that the level is chosen for,
+        # per max_minor_texels: 1 for the box (its edge needs them: at 0.5 the
+        # zone plate's 1-spp box-film RMSE went 0.0007 -> 0.0191),
+        # SMOOTH_LEVEL_TEXELS for every other film.
+        self.level_texels = 1.0 if (x.is_box and y.is_box) else SMOOTH_LEVEL_TEXELS
         self.name = name
         parts = [x.values, y.values] + [t.derivatives for t in (x, y) if t.derivatives is not None]
         self.flat = np.concatenate([p.ravel() for p in parts]).astype(np.float32)

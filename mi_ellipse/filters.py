@@ -786,8 +786,9 @@ class Lookups:
         texel map ``[a b]`` (level-0 texels per stratum) with its
         eccentricity clamped, the two levels around the one where half the
         clamped minor singular value (the minor radius of a stratum) covers
-        ``max_minor_texels``, blended within ``_FILM_BLEND`` of their midpoint
-        (one level elsewhere).
+        ``max_minor_texels`` (times the kernel's ``level_texels``; up to
+        a level coarser where the clamp widened the minor axis), blended within
+        ``_FILM_BLEND`` of their midpoint (one level elsewhere).
 
         Degenerate cases as :meth:`ewa`: a footprint below a texel (the
         kernel's blur by the texel's own reconstruction would exceed the
@@ -800,6 +801,7 @@ class Lookups:
         valid = e.valid & _not(huge) & (e.minor * 0.0 == 0.0)
         e = Ellipse(dr.select(valid, e.major, 1.0), dr.select(valid, e.minor, 1.0),
                     e.cos, e.sin, valid, huge)
+        unclamped_minor = e.minor
         e = clamp_eccentricity(e, max_ecc * kernel.eccentricity_scale)
         ua = mi.Vector2f(dr.select(valid, a, mi.Vector2f(1.0, 0.0)))
         ub = mi.Vector2f(dr.select(valid, b, mi.Vector2f(0.0, 1.0)))
@@ -810,7 +812,15 @@ class Lookups:
         # stratum, i.e. this): zoneplate RMSE 0.0164 -> 0.0069 (box film),
         # 0.0081 -> 0.0057 (gaussian), tunnel 0.0244 -> 0.0082 / 0.0095 ->
         # 0.0040, plane and mirror unchanged or better.
-        lvl = level_of(0.5 * e.minor, max_minor, self.level_count)
+        # Where the clamp widened the minor axis by c, the kernel is already
+        # c times too wide along it, and a level coarser by log2 c (one at
+        # most) adds little blur to that: measured (mi-ellipse bench, 1-4
+        # spp, both films) no RMSE rose by more than 1e-4, the plane's box
+        # film fell 0.0105 -> 0.0095, and the plane's gaussian film took 43
+        # -> 29 ms at 256x192 (a cap of two levels gained no more).
+        widen = dr.clip(e.minor / dr.maximum(unclamped_minor, 1e-30), 1.0, 2.0)
+        lvl = level_of(0.5 * e.minor * widen, max_minor * kernel.level_texels,
+                       self.level_count)
         l0 = dr.floor(lvl)
         t = lvl - l0
         top = self.level_count - 1

@@ -205,14 +205,14 @@ def test08_scalar_matches_llvm(variant_scalar_rgb):
 
 
 def _level_sweep(name, steps=400):
-    """One lookup at a fixed uv, its isotropic footprint growing from 3 to
+    """One lookup at a fixed uv, its isotropic footprint growing from 2 to
     48 level-0 texels per stratum in ``steps`` geometric steps (four levels
     of the pyramid): (values, levels)."""
     rng = np.random.default_rng(11)
     data = rng.random((64, 64, 1)).astype(np.float32)
     tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "raw": True})
     tex.set_film_kernel(fk.film_kernel(_rfilter(name), 1, 1))
-    texels = np.geomspace(3.0, 48.0, steps)
+    texels = np.geomspace(2.0, 48.0, steps)
     jac = np.zeros((steps, 4), np.float32)
     jac[:, 0], jac[:, 3] = texels / 64.0, texels / 64.0
     uv = np.tile(np.array([[0.37, 0.61]], np.float32), (steps, 1))
@@ -226,13 +226,16 @@ def test09_levels_never_pop(variant_llvm_ad_rgb, name):
     the two levels are blended within a quarter level of their midpoint,
     one level elsewhere. A lookup that switched levels outright jumps by
     |v(l) - v(l + 1)| there. Measured, the largest change between
-    neighbouring steps (0.7% in footprint size; median 1-2e-4): blend width
-    1e-6 (a switch) 2.1e-2 (box) and 1.4e-2 (gaussian); 0.25 (the default)
-    2.9e-3 and 2.8e-3; 1 (trilinear) 1.0e-3 and 1.9e-3."""
+    neighbouring steps (0.7% in footprint size; median 2-3e-4), from level 0
+    (box) or 0.5 (gaussian: its level is chosen for 0.7x the texels) up:
+    blend width 1e-6 (a switch) 5.9e-2 (box) and 3.6e-2 (gaussian); 0.25
+    (the default) 3.3e-3 and 5.1e-3 (the largest between levels 0 and 1,
+    whose reconstructions differ most: tent and box); 1 (trilinear) 2.0e-3
+    and 3.7e-3."""
     values, level = _level_sweep(name)
     assert level[0] < 1.0 and level[-1] > 4.0   # the sweep crosses four levels
     steps = np.abs(np.diff(values))
-    assert np.max(steps) <= 5e-3, np.max(steps)
+    assert np.max(steps) <= 8e-3, np.max(steps)
 
 
 @pytest.mark.parametrize("name", ["gaussian", "lanczos"])
