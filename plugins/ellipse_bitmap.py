@@ -186,6 +186,13 @@ def _define_class():
              spp against each film's reference, this halved or third'ed the
              error on the zoneplate and the tunnel (0.0164 -> 0.0069 and
              0.0244 -> 0.0082, box film) against the full stratum width.
+             Every film but ``box`` (kernels without its edge) chooses its
+             level for 0.7x the texels, and a lookup whose minor axis the
+             eccentricity clamp widened by c goes up to a level coarser
+             (log2 c): measured at 1024x768, gaussian film, against ``path``
+             + ``bitmap``, the plane 2.72x -> 1.65x, the tunnel 3.26x ->
+             2.53x, for at most 3e-4 more texture-only RMSE but the tunnel's
+             (0.0038 -> 0.0044; ``mi_ellipse.film_kernel.SMOOTH_LEVEL_TEXELS``).
              (Default: 1)
          * - alpha
            - |float|
