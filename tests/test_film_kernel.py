@@ -277,3 +277,27 @@ def test10_uv_gradient_matches_finite_differences(variant_llvm_ad_rgb, name):
     # edge): there the difference quotient straddles two slopes.
     close = np.abs(grad - fd) <= 0.05 * np.max(np.abs(fd))
     assert np.mean(close) >= 0.9, (grad, fd)
+
+
+@pytest.mark.parametrize("name, texels", [("box", 1.0), ("gaussian", fk.SMOOTH_LEVEL_TEXELS)])
+def test11_level_choice(variant_llvm_ad_rgb, name, texels):
+    """The film lookup's level (as documented in ``ellipse_bitmap``): where
+    half the clamped minor singular value of a stratum covers
+    ``max_minor_texels`` x the kernel's ``level_texels`` (1 for the box, 0.7
+    for every other film), and up to one level coarser, log2 c, where the
+    eccentricity clamp widened the minor axis by c."""
+    data = np.random.default_rng(3).random((512, 512, 1)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data), "raw": True})
+    tex.set_film_kernel(fk.film_kernel(_rfilter(name), 1, 1))
+    # (major, minor) level-0 texels a stratum; the clamp is at 8.
+    axes = np.array([[8.0, 8.0], [32.0, 8.0], [64.0, 4.0], [64.0, 8.0], [128.0, 4.0],
+                     [512.0, 4.0]], np.float32)
+    jac = np.zeros((len(axes), 4), np.float32)
+    jac[:, 0], jac[:, 3] = axes[:, 0] / 512.0, axes[:, 1] / 512.0
+    uv = np.tile(np.array([[0.37, 0.61]], np.float32), (len(axes), 1))
+    _, _, level, _ = footprint_info(tex, uv, jac)
+    minor = np.maximum(axes[:, 1], axes[:, 0] / 8.0)
+    widen = np.clip(minor / axes[:, 1], 1.0, 2.0)
+    expected = np.log2(0.5 * minor * widen / texels)
+    assert np.allclose(level, expected, atol=1e-4), (level, expected)
+    assert expected[4] - np.log2(0.5 * 16.0 / texels) == pytest.approx(1.0)  # a widened case
