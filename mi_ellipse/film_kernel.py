@@ -68,6 +68,18 @@ BLUR_MAX = 4.0
 #: 0.0052, mirror 0.0031 / 0.0034 / 0.0043, for 0.6x (0.7) and 0.4x (0.5)
 #: the time at 256x192; 2 to 4 spp changed by at most 3e-4.
 SMOOTH_LEVEL_TEXELS = 0.7
+#: A blurred row's reach (AxisTable.reach, where the loop's support ends):
+#: where the row, and its derivative times the row's blur (the covariance
+#: term's scale), fall below this fraction of the row's largest magnitude,
+#: short of the triangle's edge support + sqrt(6) sigma. Measured
+#: (mi-ellipse bench at 1-4 spp; 1024x768, gaussian film, against path +
+#: bitmap): 1e-3 left every RMSE unchanged to 1e-4 and took the plane 1.65x
+#: -> 1.62x, the tunnel 2.53x -> 2.47x, the mirror 2.00x -> 1.92x; 3e-3
+#: gave 1.53x / 2.22x / 1.82x but raised the zone plate's, the tunnel's and
+#: the mirror's texture-only RMSE by 5-10% (0.0030 -> 0.0033, 0.0044 ->
+#: 0.0046, 0.0033 -> 0.0035); 1e-2 2.19x on the tunnel for +23% on the
+#: zone plate.
+REACH_TOLERANCE = 1e-3
 
 
 def blur_row(sigma):
@@ -226,7 +238,8 @@ class AxisTable:
     ``blurs[r]`` at ``u = -extent + i * step``.
 
     ``support`` is the unblurred kernel's half-width; a blur of std sigma
-    widens it to ``support + sqrt(6) sigma`` (the loop's bound)."""
+    widens it to at most ``support + sqrt(6) sigma``, and ``reach[r]`` is
+    where row ``r`` has fallen below REACH_TOLERANCE (the loop's bound)."""
 
     def __init__(self, u, k, support: float, is_box: bool, error: float):
         self.support = float(support)
@@ -246,10 +259,27 @@ class AxisTable:
         # None for the box, whose lookups differentiate its closed form.
         self.derivatives = None if self.is_box else np.gradient(
             np.asarray(rows, np.float64), self.step, axis=1).astype(np.float32)
+        # Per row, the half-width beyond which the row and its derivative
+        # stay below REACH_TOLERANCE of their largest magnitude: the blurred
+        # kernel's tails fall off long before the bound support + sqrt(6)
+        # sigma (the triangle's edge), and the loop visits texels out to it.
+        self.reach = np.asarray([self._reach(i) for i in range(BLUR_ROWS)], np.float32)
         h = u[1] - u[0]
         # Negative mass relative to the integral: how far a lookup may leave
         # the texels' [min, max] (as a film's own negative lobes do).
         self.negative_mass = float(-np.sum(np.minimum(k, 0.0)) * h / (np.sum(k) * h))
+
+    def _reach(self, r):
+        tol = REACH_TOLERANCE
+        bound = min(self.support + math.sqrt(6.0) * self.blurs[r], self.extent)
+        if self.is_box:
+            return bound
+        grid = -self.extent + np.arange(self.size) * self.step
+        big = tol * np.abs(self.values[r]).max()
+        # (The derivative enters times the covariance, at most sigma_x
+        # sigma_y: sigma |k'| against the kernel's own scale.)
+        far = (np.abs(self.values[r]) > big) | (self.blurs[r] * np.abs(self.derivatives[r]) > big)
+        return min(float(np.abs(grid[far]).max()) + self.step, bound)
 
     def eval(self, s, sigma=0.0):
         """The blurred kernel at ``s`` (numpy, for tests and oracles)."""
@@ -323,12 +353,19 @@ class FilmKernel:
         self.name = name
         parts = [x.values, y.values] + [t.derivatives for t in (x, y) if t.derivatives is not None]
         self.flat = np.concatenate([p.ravel() for p in parts]).astype(np.float32)
+        self.reach = np.concatenate([x.reach, y.reach]).astype(np.float32)
         self.y_offset = x.values.size
         # (Derivative rows exist for continuous kernels only; a box axis's
         # offsets are never read.)
         self.dx_offset = x.values.size + y.values.size
         self.dy_offset = self.dx_offset + (0 if x.derivatives is None else x.derivatives.size)
         self._jit = None
+
+    def reach_buffer(self, float_type):
+        """Per blur row, x rows then y rows, the rows' reach (strata)."""
+        if getattr(self, "_reach_jit", None) is None or type(self._reach_jit) is not float_type:
+            self._reach_jit = float_type(self.reach)
+        return self._reach_jit
 
     def buffer(self, float_type):
         """The flat tables as ``float_type`` (uploaded once per variant)."""

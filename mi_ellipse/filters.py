@@ -662,7 +662,9 @@ class Lookups:
         # Per axis, what weighs a texel: a box's closed form needs the
         # triangle's half-width; a table kernel the start of the row nearest
         # to this lookup's blur (rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2).
-        def axis_weight(blur, tab, start, dstart):
+        reach_buf = kernel.reach_buffer(mi.Float) if _is_jit() else kernel.reach
+
+        def axis_weight(blur, tab, start, dstart, reach_start):
             if tab.is_box:
                 # The stratum's box blurred by the triangle of half-width
                 # ``half``: the triangle's CDF differenced at the box's edges,
@@ -680,15 +682,25 @@ class Lookups:
                 def pdf(x):
                     return dr.maximum(half - dr.abs(x), 0.0) * (2.0 * inv)
                 return (lambda p: cdf(p + 0.5) - cdf(p - 0.5),
-                        lambda p: pdf(p + 0.5) - pdf(p - 0.5))
+                        lambda p: pdf(p + 0.5) - pdf(p - 0.5),
+                        dr.minimum(tab.support + math.sqrt(6.0) * blur, tab.extent))
             r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
                            float(BLUR_ROWS - 1))
-            row = mi.UInt32(dr.round(r)) * tab.size
+            r = mi.UInt32(dr.round(r))
+            row = r * tab.size
             base, dbase = start + row, dstart + row
+            # (The row's reach: where it and its derivative have fallen
+            # below REACH_TOLERANCE, short of the triangle's edge.)
+            if _is_jit():
+                reach = dr.gather(mi.Float, reach_buf, reach_start + r)
+            else:
+                reach = float(reach_buf[reach_start + int(r)])
             return (lambda p: self._kernel_at(buf, p, tab.extent, tab.size, base),
-                    lambda p: self._kernel_at(buf, p, tab.extent, tab.size, dbase))
-        weight_x, slope_x = axis_weight(blur_x, kx_tab, 0, kernel.dx_offset)
-        weight_y, slope_y = axis_weight(blur_y, ky_tab, kernel.y_offset, kernel.dy_offset)
+                    lambda p: self._kernel_at(buf, p, tab.extent, tab.size, dbase),
+                    reach)
+        weight_x, slope_x, rx = axis_weight(blur_x, kx_tab, 0, kernel.dx_offset, 0)
+        weight_y, slope_y, ry = axis_weight(blur_y, ky_tab, kernel.y_offset, kernel.dy_offset,
+                                            BLUR_ROWS)
         # The texel's reconstruction seen in screen space has covariance
         # var M M^T; the rows hold its two variances, and its covariance
         # across the axes enters to first order as cov kx'(s_x) ky'(s_y).
@@ -697,8 +709,6 @@ class Lookups:
         # weights: where the texel is large against the kernel the first-order
         # term overshoots (a 1x7 texture's lookup left the texels' range).
         positive = kx_tab.negative_mass == 0.0 and ky_tab.negative_mass == 0.0
-        rx = dr.minimum(kx_tab.support + math.sqrt(6.0) * blur_x, kx_tab.extent)
-        ry = dr.minimum(ky_tab.support + math.sqrt(6.0) * blur_y, ky_tab.extent)
         # Half-extents of the support's bounding box (level texels).
         ex = dr.fma(dr.abs(f00), rx, dr.abs(f01) * ry)
         ey = dr.fma(dr.abs(f10), rx, dr.abs(f11) * ry)

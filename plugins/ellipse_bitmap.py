@@ -230,7 +230,9 @@ def _define_class():
         0.0083 to 0.0047 and the zone plate's texture-only error from 0.0035
         to 0.0007 (``mi-ellipse bench``). The support, a parallelogram of
         half-widths Rx, Ry (the kernel's, plus that blur; Rx = 2.5 + 0.4 for
-        the gaussian film at 1 spp, 0.5 + 0.4 for a box) is visited by spans
+        the gaussian film at 1 spp, 0.5 + 0.4 for a box; for a table kernel
+        only out to where its blurred row has fallen below 1e-3 of its peak,
+        ``mi_ellipse.film_kernel.REACH_TOLERANCE``) is visited by spans
         as above; ``max_eccentricity`` is scaled by a = max(nx / ny,
         sqrt(nx ny)) for nx x ny strata (a stratum's footprint is clamped as
         its pixel's would be, and finer strata may be thinner). The two
