@@ -270,12 +270,11 @@ class AxisTable:
         self.negative_mass = float(-np.sum(np.minimum(k, 0.0)) * h / (np.sum(k) * h))
 
     def _reach(self, r):
-        tol = REACH_TOLERANCE
         bound = min(self.support + math.sqrt(6.0) * self.blurs[r], self.extent)
         if self.is_box:
             return bound
         grid = -self.extent + np.arange(self.size) * self.step
-        big = tol * np.abs(self.values[r]).max()
+        big = REACH_TOLERANCE * np.abs(self.values[r]).max()
         # (The derivative enters times the covariance, at most sigma_x
         # sigma_y: sigma |k'| against the kernel's own scale.)
         far = (np.abs(self.values[r]) > big) | (self.blurs[r] * np.abs(self.derivatives[r]) > big)
@@ -360,10 +359,11 @@ class FilmKernel:
         self.dx_offset = x.values.size + y.values.size
         self.dy_offset = self.dx_offset + (0 if x.derivatives is None else x.derivatives.size)
         self._jit = None
+        self._reach_jit = None
 
     def reach_buffer(self, float_type):
         """Per blur row, x rows then y rows, the rows' reach (strata)."""
-        if getattr(self, "_reach_jit", None) is None or type(self._reach_jit) is not float_type:
+        if self._reach_jit is None or type(self._reach_jit) is not float_type:
             self._reach_jit = float_type(self.reach)
         return self._reach_jit
 
