@@ -67,6 +67,18 @@ _FILM_UNROLL = 4
 # 352 ms (gaussian film) and 57, 52, 49 ms (box) for the same RMSE to
 # +-0.0001, but tunnel's box film (0.0080, 0.0082, 0.0084).
 _FILM_BLEND = 0.25
+# Where a smooth film kernel's level-0 lookup goes over to bilinear: across
+# this range of the texel tent's std along the screen axis it is shorter on
+# (strata; texels 2 to 4 strata wide). The per-axis blurred kernel with its
+# first-order covariance misses the texel's tent seen rotated: against the
+# level-0 oracle (white-noise texels, random Jacobians, gaussian film 1x1 /
+# 8x8 strata, median / max error) texels 4-10 strata wide were 2.3e-2 /
+# 6.1e-2 and 1.7e-2 / 7.5e-2 off, the bilinear lookup 1.1e-3 / 5.6e-3 and
+# 1.6e-3 / 2.5e-2. Renders (256x192, gaussian film, each scene's reference):
+# 1-4 spp unchanged, at 64 spp plane 0.00104 -> 0.00098, zone plate 0.00093
+# -> 0.00068, tunnel 0.00112 -> 0.00105, mirror 0.00135 -> 0.00123 (from 1
+# to 2 strata the zone plate's box film got worse, hence not for the box).
+_MAGNIFY_BLEND = (0.8, 1.6)
 _LOG2_E = 1.0 / math.log(2.0)
 
 
@@ -803,7 +815,10 @@ class Lookups:
         Degenerate cases as :meth:`ewa`: a footprint below a texel (the
         kernel's blur by the texel's own reconstruction would exceed the
         tables' widest, BLUR_MAX strata) is the bilinear lookup, so is an
-        undefined one; an infinite one is the texture's mean.
+        undefined one; an infinite one is the texture's mean. A smooth
+        kernel's lookup goes over to bilinear earlier, across
+        ``_MAGNIFY_BLEND``, where the texels are 2 to 4 strata wide along
+        both screen axes.
         Returns (value, level, texels touched)."""
         _, max_ecc, max_minor, _, _ = params
         e = ellipse_axes(a, b)
@@ -837,11 +852,24 @@ class Lookups:
         # Level-0 blur of a texel's tent in strata, per screen axis: beyond
         # the tables, the texel is larger than the kernel (magnification).
         (m00, m01), (m10, m11) = inv
-        blur0 = dr.sqrt(dr.maximum(dr.fma(m00, m00, m01 * m01), dr.fma(m10, m10, m11 * m11))
-                        / 6.0)
-        magnify = active & _not(huge) & (_not(valid) | ((l0 <= 0) & (blur0 > BLUR_MAX)))
+        var_x, var_y = dr.fma(m00, m00, m01 * m01), dr.fma(m10, m10, m11 * m11)
+        blur0 = dr.sqrt(dr.maximum(var_x, var_y) / 6.0)
+        # Texels large against the strata along both screen axes, for a
+        # kernel without a box's edge (a box must be integrated over the
+        # texel, not point-sampled): the lookup goes over to bilinear across
+        # _MAGNIFY_BLEND (see there).
+        if kernel.tables[0].is_box and kernel.tables[1].is_box:
+            to_bilinear = 0.0
+        else:
+            lo, hi = _MAGNIFY_BLEND
+            blur_min = dr.sqrt(dr.minimum(var_x, var_y) / 6.0)
+            to_bilinear = dr.select(l0 <= 0, dr.clip((blur_min - lo) * (1.0 / (hi - lo)), 0.0,
+                                                     1.0), 0.0)
+        magnify = active & _not(huge) & (_not(valid) | ((l0 <= 0) & (blur0 > BLUR_MAX))
+                                         | (to_bilinear >= 1.0))
         at_top = active & _not(magnify) & (huge | (l0 >= top))
         run = active & _not(magnify) & _not(at_top)
+        partly = run & (to_bilinear > 0.0)
 
         def levels(uv, l0, t):
             l0u = mi.UInt32(dr.minimum(l0, top))
@@ -862,9 +890,11 @@ class Lookups:
             return self.zero(), mi.UInt32(0)
 
         value, count = self.branch(run, levels, no_levels, (uv, l0, t))
-        value = self.branch(magnify, lambda uv, v: self.bilinear(uv, magnify), lambda uv, v: v,
-                            (uv, value))
+        some = magnify | partly
+        value = self.branch(some, lambda uv, v, w: blend(v, self.bilinear(uv, some), w),
+                            lambda uv, v, w: v,
+                            (uv, value, dr.select(magnify, 1.0, to_bilinear)))
         value = dr.select(at_top, self.coarsest(at_top), value)
         level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
-        count = dr.select(run, count, dr.select(magnify, 4, 1))
+        count = dr.select(run, count + dr.select(partly, 4, 0), dr.select(magnify, 4, 1))
         return value, level, count

@@ -301,3 +301,25 @@ def test11_level_choice(variant_llvm_ad_rgb, name, texels):
     expected = np.log2(0.5 * minor * widen / texels)
     assert np.allclose(level, expected, atol=1e-4), (level, expected)
     assert expected[4] - np.log2(0.5 * 16.0 / texels) == pytest.approx(1.0)  # a widened case
+
+
+@pytest.mark.parametrize("name", [f for f in FILTERS if f != "box"])
+def test12_large_texels_match_integrated_bilinear(variant_llvm_ad_rgb, name):
+    """Texels 4 to 10 strata wide, random rotations: a smooth kernel's
+    lookup is the bilinear interpolant there (see filters._MAGNIFY_BLEND),
+    within 2e-2 of the bilinear texture integrated over the kernel (the
+    tent's, the widest kernel here: 1.6e-2), 2e-3 at the median. The
+    per-axis blurred kernel (what the lookup used up to texels 9.8 strata
+    wide) was 6.1e-2 / 2.3e-2 off (gaussian film)."""
+    rng = np.random.default_rng(9)
+    data = rng.random((H, W, 3)).astype(np.float32)
+    tex = _texture(data)
+    kernel = fk.film_kernel(_rfilter(name), 1, 1)
+    tex.set_film_kernel(kernel)
+    n = 24
+    jac = random_jacobians(rng, n, 0.1, 0.25)
+    uv = rng.uniform(-0.5, 1.5, (n, 2)).astype(np.float32)
+    got = evaluate(tex, uv, jac)
+    want = np.array([oracle(data, uv[i], jac[i], kernel, "repeat") for i in range(n)])
+    err = np.abs(got - want).max(1)
+    assert np.max(err) <= 2e-2 and np.median(err) <= 2e-3, (np.max(err), np.median(err))
