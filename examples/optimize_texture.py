@@ -95,20 +95,13 @@ def image_loss(scene, texels, target, seeds=(501, 502, 503, 504)):
                                       axis=None).array[0] for s in seeds]))
 
 
-def steady(times):
-    """Iteration times with the first one's replaced by the median of the
-    others: the first compiles the kernels, which Dr.Jit caches on disk, so
-    its time depends on earlier runs (the equal-time error of ``ewa`` was
-    0.21 in one run and 0.44 in the next, with the same curves)."""
-    times = list(times)
-    return [float(np.median(times[1:]))] + times[1:] if len(times) > 1 else times
-
-
 def at_time(errors, times, budget):
-    """Texture RMSE after the last iteration finished within ``budget`` s
-    (of steady iteration times)."""
-    done = np.cumsum(steady(times)) <= budget
-    return errors[int(np.nonzero(done)[0][-1])] if done.any() else errors[0]
+    """Texture RMSE after the iterations that fit in ``budget`` s at the
+    median iteration time. (With the cumulative times of a run instead, the
+    shared machine's stalls moved the equal-time iteration of ``ewa``, on the
+    steep part of its curve: 0.20 and 0.39 in two runs of the same curves.)"""
+    n = int(budget / float(np.median(times[1:] if len(times) > 1 else times)) + 1e-6)
+    return errors[max(min(n, len(errors)) - 1, 0)]
 
 
 def main(argv=None):
@@ -152,7 +145,7 @@ def main(argv=None):
               f"{np.median(times[1:]) * 1e3:.0f} ms per iteration", flush=True)
         del scene
 
-    budget = min(sum(steady(r["times"])) for r in results.values())
+    budget = min(len(r["times"]) * r["seconds_per_iteration"] for r in results.values())
     summary = {ft: dict(texture_rmse=r["errors"][-1], lowest_texture_rmse=r["best"][1],
                         lowest_at=r["best"][0] + 1, final_image_loss=r["losses"][-1],
                         texture_rmse_at_equal_time=at_time(r["errors"], r["times"], budget),
