@@ -252,6 +252,8 @@ class AxisTable:
         self.extent = math.ceil((support + math.sqrt(6.0) * BLUR_MAX) * LOOKUP_STEPS) / LOOKUP_STEPS
         grid = np.arange(-self.extent, self.extent + 0.5 * self.step, self.step)
         self.size = len(grid)
+        # (The sample positions as the lookups index them.)
+        self.positions = -self.extent + np.arange(self.size) * self.step
         rows = [blurred(u, k, sigma, grid) for sigma in self.blurs]
         self.values = np.asarray(rows, np.float32)
         # d/du of each row: the first-order term of a texel footprint's
@@ -273,18 +275,16 @@ class AxisTable:
         bound = min(self.support + math.sqrt(6.0) * self.blurs[r], self.extent)
         if self.is_box:
             return bound
-        grid = -self.extent + np.arange(self.size) * self.step
         big = REACH_TOLERANCE * np.abs(self.values[r]).max()
         # (The derivative enters times the covariance, at most sigma_x
         # sigma_y: sigma |k'| against the kernel's own scale.)
         far = (np.abs(self.values[r]) > big) | (self.blurs[r] * np.abs(self.derivatives[r]) > big)
-        return min(float(np.abs(grid[far]).max()) + self.step, bound)
+        return min(float(np.abs(self.positions[far]).max()) + self.step, bound)
 
     def eval(self, s, sigma=0.0):
         """The blurred kernel at ``s`` (numpy, for tests and oracles)."""
         r = min(int(round(float(blur_row(sigma)))), BLUR_ROWS - 1)
-        grid = -self.extent + np.arange(self.size) * self.step
-        return np.interp(s, grid, self.values[r], left=0.0, right=0.0)
+        return np.interp(s, self.positions, self.values[r], left=0.0, right=0.0)
 
 
 _TABLES: dict = {}   # (filter key, radius, n, is_box) -> AxisTable
@@ -348,24 +348,20 @@ class FilmKernel:
         # per max_minor_texels: 1 for the box (its edge needs them: at 0.5 the
         # zone plate's 1-spp box-film RMSE went 0.0007 -> 0.0191),
         # SMOOTH_LEVEL_TEXELS for every other film.
-        self.level_texels = 1.0 if (x.is_box and y.is_box) else SMOOTH_LEVEL_TEXELS
+        self.is_box = x.is_box and y.is_box
+        self.level_texels = 1.0 if self.is_box else SMOOTH_LEVEL_TEXELS
         self.name = name
         parts = [x.values, y.values] + [t.derivatives for t in (x, y) if t.derivatives is not None]
+        # (Last, per blur row, x rows then y rows: the rows' reach.)
+        parts += [x.reach, y.reach]
         self.flat = np.concatenate([p.ravel() for p in parts]).astype(np.float32)
-        self.reach = np.concatenate([x.reach, y.reach]).astype(np.float32)
+        self.reach_offset = self.flat.size - x.reach.size - y.reach.size
         self.y_offset = x.values.size
         # (Derivative rows exist for continuous kernels only; a box axis's
         # offsets are never read.)
         self.dx_offset = x.values.size + y.values.size
         self.dy_offset = self.dx_offset + (0 if x.derivatives is None else x.derivatives.size)
         self._jit = None
-        self._reach_jit = None
-
-    def reach_buffer(self, float_type):
-        """Per blur row, x rows then y rows, the rows' reach (strata)."""
-        if self._reach_jit is None or type(self._reach_jit) is not float_type:
-            self._reach_jit = float_type(self.reach)
-        return self._reach_jit
 
     def buffer(self, float_type):
         """The flat tables as ``float_type`` (uploaded once per variant)."""

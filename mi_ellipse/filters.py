@@ -674,8 +674,6 @@ class Lookups:
         # Per axis, what weighs a texel: a box's closed form needs the
         # triangle's half-width; a table kernel the start of the row nearest
         # to this lookup's blur (rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2).
-        reach_buf = kernel.reach_buffer(mi.Float) if _is_jit() else kernel.reach
-
         def axis_weight(blur, tab, start, dstart, reach_start):
             if tab.is_box:
                 # The stratum's box blurred by the triangle of half-width
@@ -704,15 +702,16 @@ class Lookups:
             # (The row's reach: where it and its derivative have fallen
             # below REACH_TOLERANCE, short of the triangle's edge.)
             if _is_jit():
-                reach = dr.gather(mi.Float, reach_buf, reach_start + r)
+                reach = dr.gather(mi.Float, buf, reach_start + r)
             else:
-                reach = float(reach_buf[reach_start + int(r)])
+                reach = float(buf[reach_start + int(r)])
             return (lambda p: self._kernel_at(buf, p, tab.extent, tab.size, base),
                     lambda p: self._kernel_at(buf, p, tab.extent, tab.size, dbase),
                     reach)
-        weight_x, slope_x, rx = axis_weight(blur_x, kx_tab, 0, kernel.dx_offset, 0)
+        weight_x, slope_x, rx = axis_weight(blur_x, kx_tab, 0, kernel.dx_offset,
+                                            kernel.reach_offset)
         weight_y, slope_y, ry = axis_weight(blur_y, ky_tab, kernel.y_offset, kernel.dy_offset,
-                                            BLUR_ROWS)
+                                            kernel.reach_offset + BLUR_ROWS)
         # The texel's reconstruction seen in screen space has covariance
         # var M M^T; the rows hold its two variances, and its covariance
         # across the axes enters to first order as cov kx'(s_x) ky'(s_y).
@@ -858,7 +857,7 @@ class Lookups:
         # kernel without a box's edge (a box must be integrated over the
         # texel, not point-sampled): the lookup goes over to bilinear across
         # _MAGNIFY_BLEND (see there).
-        if kernel.tables[0].is_box and kernel.tables[1].is_box:
+        if kernel.is_box:
             to_bilinear = 0.0
         else:
             lo, hi = _MAGNIFY_BLEND

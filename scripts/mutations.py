@@ -188,7 +188,7 @@ MUTATIONS = [
              "widen = 1.0",
              FILM_TESTS, "the film level ignores how far the clamp widened the minor axis"),
     Mutation("film_reach_unblurred", "mi_ellipse/film_kernel.py",
-             "return min(float(np.abs(grid[far]).max()) + self.step, bound)",
+             "return min(float(np.abs(self.positions[far]).max()) + self.step, bound)",
              "return self.support",
              FILM_TESTS, "the film loop's support ignores the texel's blur"),
     Mutation("film_magnify_late", "mi_ellipse/filters.py",
