@@ -138,6 +138,23 @@ def random_jacobians(rng, n, min_minor, max_major, max_ecc=8.0):
     return np.array(out, np.float32)
 
 
+def _oracle_errors(seed, name, wrap, min_minor, max_major, n=24):
+    """Per lookup, the largest channel error of ``n`` level-0 film-kernel
+    lookups (1 spp kernel of ``name``; white-noise texels; random Jacobians
+    with minor and major singular values in [min_minor, max_major] level-0
+    texels a stratum) against :func:`oracle`."""
+    rng = np.random.default_rng(seed)
+    data = rng.random((H, W, 3)).astype(np.float32)
+    tex = _texture(data, wrap)
+    kernel = fk.film_kernel(_rfilter(name), 1, 1)
+    tex.set_film_kernel(kernel)
+    jac = random_jacobians(rng, n, min_minor, max_major)
+    uv = rng.uniform(-0.5, 1.5, (n, 2)).astype(np.float32)
+    got = evaluate(tex, uv, jac)
+    want = np.array([oracle(data, uv[i], jac[i], kernel, wrap) for i in range(n)])
+    return np.abs(got - want).max(1)
+
+
 @pytest.mark.parametrize("name", FILTERS)
 @pytest.mark.parametrize("wrap", ["repeat", "clamp"])
 def test05_level0_matches_integrated_bilinear(variant_llvm_ad_rgb, name, wrap):
@@ -153,17 +170,7 @@ def test05_level0_matches_integrated_bilinear(variant_llvm_ad_rgb, name, wrap):
     2.3e-3 with clamp wrap, where a lookup past a corner saw the most
     rotated texels; with it 0.8e-3, 0.4e-3, 0.3e-3 and 0.6e-3) this test
     had to allow 5e-3 for the box."""
-    rng = np.random.default_rng(5)
-    data = rng.random((H, W, 3)).astype(np.float32)
-    tex = _texture(data, wrap)
-    kernel = fk.film_kernel(_rfilter(name), 1, 1)
-    tex.set_film_kernel(kernel)
-    n = 24
-    jac = random_jacobians(rng, n, 4.0, 24.0)
-    uv = rng.uniform(-0.5, 1.5, (n, 2)).astype(np.float32)
-    got = evaluate(tex, uv, jac)
-    want = np.array([oracle(data, uv[i], jac[i], kernel, wrap) for i in range(n)])
-    err = np.max(np.abs(got - want))
+    err = np.max(_oracle_errors(5, name, wrap, 4.0, 24.0))
     assert err <= 1e-3, err
 
 
@@ -311,15 +318,5 @@ def test12_large_texels_match_integrated_bilinear(variant_llvm_ad_rgb, name):
     tent's, the widest kernel here: 1.6e-2), 2e-3 at the median. The
     per-axis blurred kernel (what the lookup used up to texels 9.8 strata
     wide) was 6.1e-2 / 2.3e-2 off (gaussian film)."""
-    rng = np.random.default_rng(9)
-    data = rng.random((H, W, 3)).astype(np.float32)
-    tex = _texture(data)
-    kernel = fk.film_kernel(_rfilter(name), 1, 1)
-    tex.set_film_kernel(kernel)
-    n = 24
-    jac = random_jacobians(rng, n, 0.1, 0.25)
-    uv = rng.uniform(-0.5, 1.5, (n, 2)).astype(np.float32)
-    got = evaluate(tex, uv, jac)
-    want = np.array([oracle(data, uv[i], jac[i], kernel, "repeat") for i in range(n)])
-    err = np.abs(got - want).max(1)
+    err = _oracle_errors(9, name, "repeat", 0.1, 0.25)
     assert np.max(err) <= 2e-2 and np.median(err) <= 2e-3, (np.max(err), np.median(err))
