@@ -80,6 +80,14 @@ SMOOTH_LEVEL_TEXELS = 0.7
 #: 0.0046, 0.0033 -> 0.0035); 1e-2 2.19x on the tunnel for +23% on the
 #: zone plate.
 REACH_TOLERANCE = 1e-3
+#: The loop's support is the square of the two axes' reaches less its
+#: corners, |s_x / r_x +- s_y / r_y| <= FilmKernel.corner, the smallest
+#: corner (1 to 2, in steps of 1/20) that leaves out at most this fraction
+#: of the unblurred kernel's absolute mass (blurred rows leave out less).
+#: Both axes' kernels are in their tails there. Measured at 1024x768, 1 spp,
+#: gaussian film (corner 1.4, 18% of the square's area), tunnel: ... ;
+#: the box keeps its square (its corners weigh fully).
+CORNER_TOLERANCE = 1e-3
 
 
 def blur_row(sigma):
@@ -255,12 +263,18 @@ class AxisTable:
         # (The sample positions as the lookups index them.)
         self.positions = -self.extent + np.arange(self.size) * self.step
         rows = [blurred(u, k, sigma, grid) for sigma in self.blurs]
+        # (Every row ends in zeros, so that a lookup clipped to the table's
+        # ends reads 0 outside it: Lookups._kernel_at needs no mask.)
+        for row in rows:
+            row[0] = row[-1] = 0.0
         self.values = np.asarray(rows, np.float32)
         # d/du of each row: the first-order term of a texel footprint's
         # screen-space covariance across the two axes (Lookups.film_level).
         # None for the box, whose lookups differentiate its closed form.
         self.derivatives = None if self.is_box else np.gradient(
             np.asarray(rows, np.float64), self.step, axis=1).astype(np.float32)
+        if self.derivatives is not None:
+            self.derivatives[:, [0, -1]] = 0.0
         # Per row, the half-width beyond which the row and its derivative
         # stay below REACH_TOLERANCE of their largest magnitude: the blurred
         # kernel's tails fall off long before the bound support + sqrt(6)
@@ -351,10 +365,22 @@ class FilmKernel:
         self.is_box = x.is_box and y.is_box
         self.level_texels = 1.0 if self.is_box else SMOOTH_LEVEL_TEXELS
         self.name = name
+        self.corner = _corner(x, y)
         parts = [x.values, y.values] + [t.derivatives for t in (x, y) if t.derivatives is not None]
         # (Last, per blur row, x rows then y rows: the rows' reach.)
         parts += [x.reach, y.reach]
         self.flat = np.concatenate([p.ravel() for p in parts]).astype(np.float32)
+        # The rows of a continuous kernel as (value, derivative) float32
+        # pairs in one 64-bit word each (x rows first, y rows from
+        # ``y_offset``): a texel's weight and its covariance term along an
+        # axis are one gather instead of two (measured at 1024x768, 1 spp,
+        # gaussian film, tunnel: 356 -> 339 ms, path + bitmap 150 ms).
+        if self.is_box:
+            self.packed = np.zeros(0, np.uint64)
+        else:
+            pairs = [np.stack([t.values, t.derivatives], axis=-1).astype(np.float32)
+                     for t in (x, y)]
+            self.packed = np.concatenate([p.reshape(-1, 2) for p in pairs]).view(np.uint64).ravel()
         self.reach_offset = self.flat.size - x.reach.size - y.reach.size
         self.y_offset = x.values.size
         # (Derivative rows exist for continuous kernels only; a box axis's
@@ -362,6 +388,7 @@ class FilmKernel:
         self.dx_offset = x.values.size + y.values.size
         self.dy_offset = self.dx_offset + (0 if x.derivatives is None else x.derivatives.size)
         self._jit = None
+        self._jit_packed = None
 
     def buffer(self, float_type):
         """The flat tables as ``float_type`` (uploaded once per variant)."""
@@ -369,10 +396,33 @@ class FilmKernel:
             self._jit = float_type(self.flat)
         return self._jit
 
+    def packed_buffer(self, uint64_type):
+        """``packed`` as ``uint64_type`` (uploaded once per variant)."""
+        if self._jit_packed is None or type(self._jit_packed) is not uint64_type:
+            self._jit_packed = uint64_type(self.packed)
+        return self._jit_packed
+
     def __repr__(self):
         x, y = self.tables
         return (f"FilmKernel[{self.name}, support={x.support:g} x {y.support:g} strata, "
                 f"identity error={max(x.error, y.error):.1e}]")
+
+
+def _corner(x: AxisTable, y: AxisTable) -> float:
+    """The smallest corner c (1 to 2) for which the kernel's unblurred
+    product outside |s_x / r_x +- s_y / r_y| <= c holds at most
+    CORNER_TOLERANCE of its absolute mass (2: the whole square)."""
+    def axis(t):
+        inside = np.abs(t.positions) <= t.reach[0]
+        return t.values[0][inside].astype(np.float64), t.positions[inside] / t.reach[0]
+    (kx, ux), (ky, uy) = axis(x), axis(y)
+    mass = np.abs(np.outer(kx, ky))
+    diamond = np.abs(ux)[:, None] + np.abs(uy)[None, :]
+    total = mass.sum()
+    for c in np.arange(1.0, 2.0, 0.05):
+        if mass[diamond > c].sum() <= CORNER_TOLERANCE * total:
+            return float(round(c, 2))
+    return 2.0
 
 
 def film_kernel(rfilter, nx: int = 1, ny: int = 1) -> FilmKernel:

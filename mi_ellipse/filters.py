@@ -108,6 +108,14 @@ def blend(a, b, t):
     return dr.fma(b - a, t, a)
 
 
+def _split_pair(word):
+    """The two float32 halves (low, high) of 64-bit words: a film kernel
+    table's (value, derivative)."""
+    low = dr.reinterpret_array(mi.Float, mi.UInt32(word & 0xFFFFFFFF))
+    high = dr.reinterpret_array(mi.Float, mi.UInt32(word >> 32))
+    return low, high
+
+
 def _is_jit() -> bool:
     return dr.is_jit_v(mi.Float)
 
@@ -618,27 +626,32 @@ class Lookups:
         return value, level, count
 
     # ------------------------------------------------- film-matched kernel
-    def _kernel_at(self, buf, x, extent, size, base):
-        """A film kernel table row (from ``base``) at ``x`` strata: the
-        nearest of its samples (LOOKUP_STEPS a stratum), or, where ``x``
-        carries a gradient (uv positions differentiated), their linear
-        interpolation, whose derivative is the kernel's (the nearest
-        sample's is zero); 0 outside the table."""
-        pos = (x + extent) * float(LOOKUP_STEPS)
+    def _kernel_pair(self, packed, x, extent, size, base):
+        """A continuous film kernel's row (from ``base`` in the packed
+        (value, derivative) table) at ``x`` strata: the nearest of its
+        samples (LOOKUP_STEPS a stratum), or, where ``x`` carries a gradient
+        (uv positions differentiated), their linear interpolation, whose
+        derivative is the kernel's (the nearest sample's is zero); 0 outside
+        the table. Returns (value, derivative)."""
         if _is_jit() and dr.grad_enabled(x):
+            pos = (x + extent) * float(LOOKUP_STEPS)
             inside = (pos >= 0.0) & (pos <= float(size - 1))
             pos = dr.clip(pos, 0.0, float(size - 1))
             i = dr.minimum(dr.floor(pos), float(size - 2))
             idx = base + mi.UInt32(dr.detach(i))
-            k0 = dr.gather(mi.Float, buf, idx, inside)
-            k1 = dr.gather(mi.Float, buf, idx + 1, inside)
-            return dr.select(inside, dr.fma(k1 - k0, pos - i, k0), 0.0)
-        inside = (pos >= -0.5) & (pos < float(size) - 0.5)
-        i = dr.clip(dr.round(pos), 0.0, float(size - 1))
-        idx = base + mi.UInt32(i)
+            (k0, d0), (k1, d1) = (_split_pair(dr.gather(mi.UInt64, packed, j, inside))
+                                  for j in (idx, idx + 1))
+            frac = pos - i
+            return (dr.select(inside, dr.fma(k1 - k0, frac, k0), 0.0),
+                    dr.select(inside, dr.fma(d1 - d0, frac, d0), 0.0))
+        # (The rows' first and last samples are 0: an index clipped to the
+        # table reads 0 outside it, with no mask; pos + 1/2 truncated rounds.)
+        i = dr.clip(dr.fma(x, float(LOOKUP_STEPS), extent * LOOKUP_STEPS + 0.5),
+                    0.0, float(size - 1))
         if not _is_jit():
-            return float(buf[int(idx)]) if inside else 0.0
-        return dr.gather(mi.Float, buf, idx, inside)
+            value, slope = packed[base + int(i)]
+            return float(value), float(slope)
+        return _split_pair(dr.gather(mi.UInt64, packed, base + mi.UInt32(i)))
 
     def film_level(self, uv, fwd, inv, lvl, kernel, active):
         """Film-kernel average of the texels of level ``lvl``: texel ``d``
@@ -654,6 +667,8 @@ class Lookups:
         width, height, offset, inv_w, inv_h = table
         kx_tab, ky_tab = kernel.tables
         buf = kernel.buffer(mi.Float) if _is_jit() else kernel.flat
+        packed = (kernel.packed_buffer(mi.UInt64) if _is_jit() else
+                  kernel.packed.view(np.float32).reshape(-1, 2))
         # Maps at this level: texel sizes grow by w0 / width per axis.
         sx, sy = width / self.w0, height / self.h0
         (f00, f01), (f10, f11) = fwd
@@ -674,7 +689,7 @@ class Lookups:
         # Per axis, what weighs a texel: a box's closed form needs the
         # triangle's half-width; a table kernel the start of the row nearest
         # to this lookup's blur (rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2).
-        def axis_weight(blur, tab, start, dstart, reach_start):
+        def axis_weight(blur, tab, start, reach_start):
             if tab.is_box:
                 # The stratum's box blurred by the triangle of half-width
                 # ``half``: the triangle's CDF differenced at the box's edges,
@@ -691,27 +706,24 @@ class Lookups:
 
                 def pdf(x):
                     return dr.maximum(half - dr.abs(x), 0.0) * (2.0 * inv)
-                return (lambda p: cdf(p + 0.5) - cdf(p - 0.5),
-                        lambda p: pdf(p + 0.5) - pdf(p - 0.5),
+                return (lambda p: (cdf(p + 0.5) - cdf(p - 0.5), pdf(p + 0.5) - pdf(p - 0.5)),
                         dr.minimum(tab.support + math.sqrt(6.0) * blur, tab.extent))
             r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
                            float(BLUR_ROWS - 1))
             r = mi.UInt32(dr.round(r))
-            row = r * tab.size
-            base, dbase = start + row, dstart + row
+            base = start + r * tab.size
             # (The row's reach: where it and its derivative have fallen
             # below REACH_TOLERANCE, short of the triangle's edge.)
             if _is_jit():
                 reach = dr.gather(mi.Float, buf, reach_start + r)
             else:
                 reach = float(buf[reach_start + int(r)])
-            return (lambda p: self._kernel_at(buf, p, tab.extent, tab.size, base),
-                    lambda p: self._kernel_at(buf, p, tab.extent, tab.size, dbase),
+            return (lambda p: self._kernel_pair(packed, p, tab.extent, tab.size, base),
                     reach)
-        weight_x, slope_x, rx = axis_weight(blur_x, kx_tab, 0, kernel.dx_offset,
-                                            kernel.reach_offset)
-        weight_y, slope_y, ry = axis_weight(blur_y, ky_tab, kernel.y_offset, kernel.dy_offset,
-                                            kernel.reach_offset + BLUR_ROWS)
+        # (weight, slope) of a screen offset along x and y.
+        pair_x, rx = axis_weight(blur_x, kx_tab, 0, kernel.reach_offset)
+        pair_y, ry = axis_weight(blur_y, ky_tab, kernel.y_offset,
+                                 kernel.reach_offset + BLUR_ROWS)
         # The texel's reconstruction seen in screen space has covariance
         # var M M^T; the rows hold its two variances, and its covariance
         # across the axes enters to first order as cov kx'(s_x) ky'(s_y).
@@ -720,9 +732,16 @@ class Lookups:
         # weights: where the texel is large against the kernel the first-order
         # term overshoots (a 1x7 texture's lookup left the texels' range).
         positive = kx_tab.negative_mass == 0.0 and ky_tab.negative_mass == 0.0
-        # Half-extents of the support's bounding box (level texels).
-        ex = dr.fma(dr.abs(f00), rx, dr.abs(f01) * ry)
-        ey = dr.fma(dr.abs(f10), rx, dr.abs(f11) * ry)
+        # Half-extents of the support's bounding box (level texels): the
+        # octagon's vertices, (+-1, +-(c - 1)) and (+-(c - 1), +-1) in units
+        # of the reach (rx, ry), mapped to texels.
+        corner = kernel.corner
+        cut = corner - 1.0
+
+        def extent(a, b):
+            return dr.maximum(dr.fma(cut, b, a), dr.fma(cut, a, b))
+        ex = extent(dr.abs(f00) * rx, dr.abs(f01) * ry)
+        ey = extent(dr.abs(f10) * rx, dr.abs(f11) * ry)
         if self.wrap_mode == "clamp":
             cx = dr.clip(dr.fma(uv.x, width, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
             cy = dr.clip(dr.fma(uv.y, height, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
@@ -758,15 +777,23 @@ class Lookups:
                 return lo, hi
             return interval
 
-        interval_x = interval_of(msx, mtx, rx)
-        interval_y = interval_of(msy, mty, ry)
+        # The support: |s_x| <= rx, |s_y| <= ry (the square of the two
+        # reaches), less its corners, |s_x / rx +- s_y / ry| <= kernel.corner
+        # (film_kernel.CORNER_TOLERANCE): four strips in texel space.
+        inv_rx, inv_ry = dr.rcp(rx), dr.rcp(ry)
+        intervals = (interval_of(msx, mtx, rx), interval_of(msy, mty, ry))
+        if corner < 2.0:
+            intervals += (interval_of(dr.fma(msx, inv_rx, msy * inv_ry),
+                                      dr.fma(mtx, inv_rx, mty * inv_ry), corner),
+                          interval_of(dr.fma(msx, inv_rx, -msy * inv_ry),
+                                      dr.fma(mtx, inv_rx, -mty * inv_ry), corner))
 
         def span(t):
             dt = t - ct
-            lo1, hi1 = interval_x(dt)
-            lo2, hi2 = interval_y(dt)
-            lo = dr.maximum(dr.maximum(lo1, lo2), -es)
-            hi = dr.minimum(dr.minimum(hi1, hi2), es)
+            lo, hi = -es, es
+            for interval in intervals:
+                a, b = interval(dt)
+                lo, hi = dr.maximum(lo, a), dr.minimum(hi, b)
             return dr.ceil(cs + lo), dr.floor(cs + hi)
 
         t_start = dr.ceil(ct - et)
@@ -787,7 +814,8 @@ class Lookups:
                 if k:
                     px, py = px + msx, py + msy
                 inside = s + float(k) <= s_end
-                w = dr.fma(cov * slope_x(px), slope_y(py), weight_x(px) * weight_y(py))
+                (wx, dx), (wy, dy) = pair_x(px), pair_y(py)
+                w = dr.fma(cov * dx, dy, wx * wy)
                 if positive:
                     w = dr.maximum(w, 0.0)
                 w = dr.select(inside, w, 0.0)
