@@ -85,8 +85,10 @@ REACH_TOLERANCE = 1e-3
 #: corner (1 to 2, in steps of 1/20) that leaves out at most this fraction
 #: of the unblurred kernel's absolute mass (blurred rows leave out less).
 #: Both axes' kernels are in their tails there. Measured at 1024x768, 1 spp,
-#: gaussian film (corner 1.4, 18% of the square's area), tunnel: ... ;
-#: the box keeps its square (its corners weigh fully).
+#: gaussian film (corner 1.4, 18% of the square's area), tunnel: 339 ->
+#: 305 ms (path + bitmap 146 ms); mi-ellipse bench, gaussian film, 1-64 spp:
+#: every texture-only RMSE within +-1.3% (1 spp -0.3 to -1.3%). The box
+#: keeps its square (its corners weigh fully).
 CORNER_TOLERANCE = 1e-3
 
 
