@@ -320,3 +320,16 @@ def test12_large_texels_match_integrated_bilinear(variant_llvm_ad_rgb, name):
     wide) was 6.1e-2 / 2.3e-2 off (gaussian film)."""
     err = _oracle_errors(9, name, "repeat", 0.1, 0.25)
     assert np.max(err) <= 2e-2 and np.median(err) <= 2e-3, (np.max(err), np.median(err))
+
+
+@pytest.mark.parametrize("name", ["tent", "gaussian", "lanczos"])
+def test13_texels_wider_than_a_stratum_split_their_tent(variant_llvm_ad_rgb, name):
+    """Texels 1 to 4 strata wide, random rotations (between the per-axis
+    model's range and the bilinear blend's): the tent seen as four points,
+    each blurred by the rest of it (filters._TENT_SPLIT_A2), keeps the
+    lookup within 1e-2 of the integrated bilinear texture at the median and
+    5e-2 at most. The per-axis blur with its first-order covariance alone
+    was 1.3e-2 (tent) to 2.2e-2 (lanczos) off at the median, 6-7.5e-2 at
+    most; split: 5.0e-3 to 7.8e-3, 2.8e-2 to 4.5e-2."""
+    err = _oracle_errors(13, name, "repeat", 0.25, 1.0, n=32)
+    assert np.median(err) <= 1e-2 and np.max(err) <= 5e-2, (np.median(err), np.max(err))
