@@ -74,9 +74,12 @@ _FILM_UNROLL = 4
 # 0.00097, 0.00088 -> 0.00085; plane 0.0055 -> 0.0053 at 1 spp; tunnel the
 # same at 1 spp, 0.00105 -> 0.00089 at 64. Four weights a texel, so only
 # from _TENT_SPLIT_FROM (the tent's std, strata) on: at 1024x768, 1 spp,
-# gaussian film, it costs the tunnel 10% and the zone plate 7% (from 0.6:
-# 6% and 7%, but the zone plate's 1-spp gain is lost, 0.00297); applied to
-# every level-0 lookup it gained no more.
+# gaussian film, it cost the plane 13%, the tunnel 10%, the mirror 8%, the
+# zone plate 7% (from 0.6: 10%, 6%, 6%, 7%, and the zone plate's 1-spp gain
+# was lost, 0.00297); applied to every level-0 lookup it gained no more.
+# Hence not at 1 spp (one stratum a pixel), where the issue bounds the cost
+# (<= 2x path + bitmap; the mirror went 1.95x -> 2.06x) and its gain is the
+# zone plate's alone (plane -3.5%, tunnel and mirror unchanged).
 _TENT_SPLIT_A2 = 1.0 / 12.0
 _TENT_SPLIT_FROM = 0.4
 # Width of the film kernel's level blend (in levels, around the midpoint
@@ -950,7 +953,7 @@ class Lookups:
             # Level 0 with large texels: their tents as four points each (see
             # _TENT_SPLIT_A2); each loop is skipped by packets with no lane.
             split = (l0u == 0) & (blur0 >= _TENT_SPLIT_FROM)
-            if kernel.is_box:
+            if kernel.is_box or kernel.strata == (1, 1):
                 ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run0)
             else:
                 ref0, acc0, wsum0, n0 = (

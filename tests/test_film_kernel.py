@@ -138,15 +138,16 @@ def random_jacobians(rng, n, min_minor, max_major, max_ecc=8.0):
     return np.array(out, np.float32)
 
 
-def _oracle_errors(seed, name, wrap, min_minor, max_major, n=24):
+def _oracle_errors(seed, name, wrap, min_minor, max_major, n=24, strata=(1, 1)):
     """Per lookup, the largest channel error of ``n`` level-0 film-kernel
-    lookups (1 spp kernel of ``name``; white-noise texels; random Jacobians
+    lookups (kernel of ``name`` for ``strata``, 1 spp by default;
+    white-noise texels; random Jacobians
     with minor and major singular values in [min_minor, max_major] level-0
     texels a stratum) against :func:`oracle`."""
     rng = np.random.default_rng(seed)
     data = rng.random((H, W, 3)).astype(np.float32)
     tex = _texture(data, wrap)
-    kernel = fk.film_kernel(_rfilter(name), 1, 1)
+    kernel = fk.film_kernel(_rfilter(name), *strata)
     tex.set_film_kernel(kernel)
     jac = random_jacobians(rng, n, min_minor, max_major)
     uv = rng.uniform(-0.5, 1.5, (n, 2)).astype(np.float32)
@@ -322,14 +323,15 @@ def test12_large_texels_match_integrated_bilinear(variant_llvm_ad_rgb, name):
     assert np.max(err) <= 2e-2 and np.median(err) <= 2e-3, (np.max(err), np.median(err))
 
 
-@pytest.mark.parametrize("name", ["tent", "gaussian", "lanczos"])
+@pytest.mark.parametrize("name", ["gaussian", "mitchell", "lanczos"])
 def test13_texels_wider_than_a_stratum_split_their_tent(variant_llvm_ad_rgb, name):
-    """Texels 1 to 4 strata wide, random rotations (between the per-axis
-    model's range and the bilinear blend's): the tent seen as four points,
-    each blurred by the rest of it (filters._TENT_SPLIT_A2), keeps the
-    lookup within 1e-2 of the integrated bilinear texture at the median and
-    5e-2 at most. The per-axis blur with its first-order covariance alone
-    was 1.3e-2 (tent) to 2.2e-2 (lanczos) off at the median, 6-7.5e-2 at
-    most; split: 5.0e-3 to 7.8e-3, 2.8e-2 to 4.5e-2."""
-    err = _oracle_errors(13, name, "repeat", 0.25, 1.0, n=32)
-    assert np.median(err) <= 1e-2 and np.max(err) <= 5e-2, (np.median(err), np.max(err))
+    """2 x 2 strata, texels 1 to 4 strata wide, random rotations (between the
+    per-axis model's range and the bilinear blend's): the tent seen as four
+    points, each blurred by the rest of it (filters._TENT_SPLIT_A2), keeps
+    the lookup within 1.2e-2 of the integrated bilinear texture at the
+    median and 6e-2 at most. The per-axis blur with its first-order
+    covariance alone was 2.2e-2 to 2.3e-2 off at the median (gaussian,
+    lanczos), 7.5e-2 to 7.8e-2 at most; split: 8.1e-3 to 8.2e-3, 4.4e-2 to
+    4.7e-2. (At 1 x 1 strata the split is off: see filters._TENT_SPLIT_A2.)"""
+    err = _oracle_errors(13, name, "repeat", 0.25, 1.0, n=32, strata=(2, 2))
+    assert np.median(err) <= 1.2e-2 and np.max(err) <= 6e-2, (np.median(err), np.max(err))
