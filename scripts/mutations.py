@@ -219,7 +219,7 @@ MUTATIONS = [
              "var = 1.0 / 6.0 - _TENT_SPLIT_A2", "var = 1.0 / 6.0",
              FILM_TESTS, "the split tent's points also carry the whole tent's blur"),
     Mutation("box_closed_form_wide", "mi_ellipse/filters.py",
-             "lambda p: cdf(p + 0.5) - cdf(p - 0.5)", "lambda p: cdf(p + 0.55) - cdf(p - 0.55)",
+             "lambda p: (cdf(p + 0.5) - cdf(p - 0.5),", "lambda p: (cdf(p + 0.55) - cdf(p - 0.55),",
              FILM_TESTS, "the box film's closed-form weights 10% wider than the stratum"),
 ]
 
