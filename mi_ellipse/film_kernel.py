@@ -56,7 +56,19 @@ LOOKUP_STEPS = 256
 #: fine where a box kernel's edge needs it (small blurs). Up to BLUR_MAX a
 #: texel may be larger than the stratum (the blurred kernel then tends to
 #: the texel's tent: bilinear interpolation); beyond, lookups magnify.
-BLUR_ROWS = 33
+#: A lookup reads the row nearest to its blur: with 33 rows (13-20% apart
+#: in sigma where texels are about a stratum wide) that was the main error
+#: there. Level-0 oracle, 2 x 2 strata, texels 1-4 strata wide along the
+#: screen axes, median / max (gaussian film): 9.2e-3 / 3.2e-2 with 33 rows,
+#: 2.7e-3 / 9.5e-3 with 129 (tests/test_film_kernel.py::test13).
+#: mi-ellipse bench, gaussian film, texture-only RMSE, 33 -> 129 rows, every
+#: spp 1-64 lower on every scene: 1 spp zone plate 0.00297 -> 0.00213,
+#: mirror 0.00330 -> 0.00297, plane 0.00547 -> 0.00517, tunnel 0.00432 ->
+#: 0.00412; 2-32 spp 3-58% lower; box film unchanged (closed form). At
+#: 1024x768 (tunnel, gaussian film, interleaved in one process) 129 rows
+#: took 0.96x the time of 33 (65: 0.93x, but 3.2e-3 / 1.8e-2 on the oracle);
+#: each kernel's packed table is 12.7 MB (3.2 MB with 33).
+BLUR_ROWS = 129
 BLUR_MAX = 4.0
 #: The level of a kernel without a box's edge (every film but ``box``) is
 #: chosen for this many texels on a stratum's minor radius per
@@ -304,6 +316,7 @@ class AxisTable:
 
 
 _TABLES: dict = {}   # (filter key, radius, n, is_box) -> AxisTable
+_KERNELS: dict = {}  # (filter key, radius, nx, ny, is_box) -> FilmKernel (and its uploads)
 
 
 def filter_function(rfilter) -> Callable[[np.ndarray], np.ndarray]:
@@ -344,8 +357,9 @@ def strata(spp: int) -> Tuple[int, int]:
 
 class FilmKernel:
     """The two axes of a film-matched kernel for ``nx`` x ``ny`` strata, as
-    the lookups read it: ``tables`` (x, y) and one flat float32 buffer of
-    both (``flat``, x rows first). ``name`` says what it came from."""
+    the lookups read it: ``tables`` (x, y), their rows as one ``packed``
+    table and their reaches as ``reach`` (x rows first in both). ``name``
+    says what it came from."""
 
     def __init__(self, x: AxisTable, y: AxisTable, name: str, strata=(1, 1)):
         self.tables = (x, y)
@@ -368,35 +382,29 @@ class FilmKernel:
         self.level_texels = 1.0 if self.is_box else SMOOTH_LEVEL_TEXELS
         self.name = name
         self.corner = _corner(x, y)
-        parts = [x.values, y.values] + [t.derivatives for t in (x, y) if t.derivatives is not None]
-        # (Last, per blur row, x rows then y rows: the rows' reach.)
-        parts += [x.reach, y.reach]
-        self.flat = np.concatenate([p.ravel() for p in parts]).astype(np.float32)
         # The rows of a continuous kernel as (value, derivative) float32
         # pairs in one 64-bit word each (x rows first, y rows from
         # ``y_offset``): a texel's weight and its covariance term along an
         # axis are one gather instead of two (measured at 1024x768, 1 spp,
-        # gaussian film, tunnel: 356 -> 339 ms, path + bitmap 150 ms).
+        # gaussian film, tunnel: 356 -> 339 ms, path + bitmap 150 ms). The
+        # box's lookups use its closed form, not its rows.
         if self.is_box:
             self.packed = np.zeros(0, np.uint64)
         else:
             pairs = [np.stack([t.values, t.derivatives], axis=-1).astype(np.float32)
                      for t in (x, y)]
             self.packed = np.concatenate([p.reshape(-1, 2) for p in pairs]).view(np.uint64).ravel()
-        self.reach_offset = self.flat.size - x.reach.size - y.reach.size
         self.y_offset = x.values.size
-        # (Derivative rows exist for continuous kernels only; a box axis's
-        # offsets are never read.)
-        self.dx_offset = x.values.size + y.values.size
-        self.dy_offset = self.dx_offset + (0 if x.derivatives is None else x.derivatives.size)
-        self._jit = None
+        # Per blur row, x rows then y rows: where the loop's support ends.
+        self.reach = np.concatenate([x.reach, y.reach]).astype(np.float32)
+        self._jit_reach = None
         self._jit_packed = None
 
-    def buffer(self, float_type):
-        """The flat tables as ``float_type`` (uploaded once per variant)."""
-        if self._jit is None or type(self._jit) is not float_type:
-            self._jit = float_type(self.flat)
-        return self._jit
+    def reach_buffer(self, float_type):
+        """``reach`` as ``float_type`` (uploaded once per variant)."""
+        if self._jit_reach is None or type(self._jit_reach) is not float_type:
+            self._jit_reach = float_type(self.reach)
+        return self._jit_reach
 
     def packed_buffer(self, uint64_type):
         """``packed`` as ``uint64_type`` (uploaded once per variant)."""
@@ -432,9 +440,13 @@ def film_kernel(rfilter, nx: int = 1, ny: int = 1) -> FilmKernel:
     ``eval``, ``radius`` and ``is_box_filter``) for ``nx`` x ``ny`` strata."""
     key = str(rfilter)
     is_box = bool(rfilter.is_box_filter())
-    f = filter_function(rfilter)
     radius = float(rfilter.radius())
-    tx = axis_table(f, radius, nx, is_box, key)
-    ty = axis_table(f, radius, ny, is_box, key)
-    name = key.split("[")[0].strip() or "filter"
-    return FilmKernel(tx, ty, f"{name} {nx}x{ny}", (nx, ny))
+    # (Cached with its uploaded tables: the integrator asks once a render.)
+    k = (key, radius, int(nx), int(ny), is_box)
+    if k not in _KERNELS:
+        f = filter_function(rfilter)
+        tx = axis_table(f, radius, nx, is_box, key)
+        ty = axis_table(f, radius, ny, is_box, key)
+        name = key.split("[")[0].strip() or "filter"
+        _KERNELS[k] = FilmKernel(tx, ty, f"{name} {nx}x{ny}", (nx, ny))
+    return _KERNELS[k]

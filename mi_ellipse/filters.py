@@ -58,30 +58,6 @@ _UNROLL = 4
 # 2, 4, 8 gave 945, 717, 638, 664 ms; with today's four nearest-sample
 # lookups 4 and 8 were within noise at 1024x768).
 _FILM_UNROLL = 4
-# A level-0 texel's tent as four points (+-a, +-a) (texels), a^2 = 1/12,
-# each blurred by the rest of the tent's variance (1/12 per axis), where the
-# tent is wide against the strata (its std along a screen axis at least
-# _TENT_SPLIT_FROM strata: texels about a stratum wide): the per-axis blur
-# with its first-order covariance misses a large rotated tent. Level-0
-# oracle (white-noise texels, random Jacobians, gaussian film 1x1, median /
-# max error; texels a stratum): 1-4: 2.6e-3 / 1.5e-2 -> 1.3e-3 / 4.3e-3,
-# 0.5-1: 1.1e-2 / 7.4e-2 -> 5.4e-3 / 2.8e-2, 0.25-0.5: 1.3e-2 / 5.2e-2 ->
-# 6.0e-3 / 1.8e-2 (a^2 = 1/16: 7.0e-3 at 0.5-1; 1/8: 1.4e-2; 1/6, no blur
-# left: 4.2e-2; tests/test_film_kernel.py::test13). Renders (mi-ellipse
-# bench, gaussian film, texture-only RMSE, 1 / 4 / 16 / 64 spp): zone plate
-# 0.00297 -> 0.00240, 0.00159 -> 0.00111, 0.00081 -> 0.00070, 0.00047 ->
-# 0.00037; mirror 0.00330 -> 0.00330, 0.00164 -> 0.00147, 0.00119 ->
-# 0.00097, 0.00088 -> 0.00085; plane 0.0055 -> 0.0053 at 1 spp; tunnel the
-# same at 1 spp, 0.00105 -> 0.00089 at 64. Four weights a texel, so only
-# from _TENT_SPLIT_FROM (the tent's std, strata) on: at 1024x768, 1 spp,
-# gaussian film, it cost the plane 13%, the tunnel 10%, the mirror 8%, the
-# zone plate 7% (from 0.6: 10%, 6%, 6%, 7%, and the zone plate's 1-spp gain
-# was lost, 0.00297); applied to every level-0 lookup it gained no more.
-# Hence not at 1 spp (one stratum a pixel), where the issue bounds the cost
-# (<= 2x path + bitmap; the mirror went 1.95x -> 2.06x) and its gain is the
-# zone plate's alone (plane -3.5%, tunnel and mirror unchanged).
-_TENT_SPLIT_A2 = 1.0 / 12.0
-_TENT_SPLIT_FROM = 0.4
 # Width of the film kernel's level blend (in levels, around the midpoint
 # between two levels; 1: the whole level, trilinear). Outside it one level
 # is enough: the finer one below the band, the coarser above, which saves
@@ -677,22 +653,22 @@ class Lookups:
             return float(value), float(slope)
         return _split_pair(dr.gather(mi.UInt64, packed, base + mi.UInt32(i)))
 
-    def film_level(self, uv, fwd, inv, lvl, kernel, active, split=False):
+    def film_level(self, uv, fwd, inv, lvl, kernel, active):
         """Film-kernel average of the texels of level ``lvl``: texel ``d``
         (offset from the centre, level texels) weighs ``kx(s_x) ky(s_y)``,
         ``s = M d`` its screen offset in strata, each axis's kernel blurred
         by the texel's own reconstruction projected onto that axis (its
         tent at level 0, the extent of its box on coarser levels, which
-        already average their area); with ``split`` (level 0 only) the tent
-        is four points, each blurred by the rest of it (_TENT_SPLIT_A2). Only
-        the texels of the kernel's support (a parallelogram less its corners)
-        are visited, by spans along its longer extent. Returns (reference
-        texel, weighted sum of differences to it, weight sum, texels
-        visited)."""
+        already average their area). Only the texels of the kernel's support
+        (a parallelogram less its corners) are visited, by spans along its
+        longer extent. Returns (reference texel, weighted sum of differences
+        to it, weight sum, texels visited)."""
         table = self.level_table(lvl)
         width, height, offset, inv_w, inv_h = table
         kx_tab, ky_tab = kernel.tables
-        buf = kernel.buffer(mi.Float) if _is_jit() else kernel.flat
+        # (The rows' reach, x rows then y rows; the rows themselves are read
+        # from the packed table.)
+        reach_buf = kernel.reach_buffer(mi.Float) if _is_jit() else kernel.reach
         packed = (kernel.packed_buffer(mi.UInt64) if _is_jit() else
                   kernel.packed.view(np.float32).reshape(-1, 2))
         # Maps at this level: texel sizes grow by w0 / width per axis.
@@ -710,10 +686,6 @@ class Lookups:
         # bilinear interpolant at level 0, the box of its extent above.
         var = dr.select(lvl == 0, 1.0 / 6.0, 1.0 / 12.0) if not isinstance(lvl, int) else (
             1.0 / 6.0 if lvl == 0 else 1.0 / 12.0)
-        if split:
-            # (Level 0: the tent as four points, see _TENT_SPLIT_A2.)
-            a = math.sqrt(_TENT_SPLIT_A2)
-            var = 1.0 / 6.0 - _TENT_SPLIT_A2
         blur_x = dr.sqrt(var * dr.fma(m00, m00, m01 * m01))
         blur_y = dr.sqrt(var * dr.fma(m10, m10, m11 * m11))
         # Per axis, what weighs a texel: a box's closed form needs the
@@ -745,29 +717,29 @@ class Lookups:
             # (The row's reach: where it and its derivative have fallen
             # below REACH_TOLERANCE, short of the triangle's edge.)
             if _is_jit():
-                reach = dr.gather(mi.Float, buf, reach_start + r)
+                reach = dr.gather(mi.Float, reach_buf, reach_start + r)
             else:
-                reach = float(buf[reach_start + int(r)])
+                reach = float(reach_buf[reach_start + int(r)])
             return (lambda p: self._kernel_pair(packed, p, tab.extent, tab.size, base),
                     reach)
         # (weight, slope) of a screen offset along x and y.
-        pair_x, rx = axis_weight(blur_x, kx_tab, 0, kernel.reach_offset)
+        pair_x, rx = axis_weight(blur_x, kx_tab, 0, 0)
         pair_y, ry = axis_weight(blur_y, ky_tab, kernel.y_offset,
-                                 kernel.reach_offset + BLUR_ROWS)
+                                 BLUR_ROWS)
         # The texel's reconstruction seen in screen space has covariance
         # var M M^T; the rows hold its two variances, and its covariance
         # across the axes enters to first order as cov kx'(s_x) ky'(s_y).
+        # (For rotated texels about a stratum wide this is the lookup's main
+        # error: 1.6e-2 off the level-0 oracle at the median, 2 x 2 strata.
+        # Each tent as four points (+-a, +-a), a^2 = 1/12, blurred by the rest
+        # of it halved that, but on the bench, gaussian film, 2-64 spp, it
+        # moved texture-only RMSE by -14% to +21% (about 0 on average) for
+        # 7-13% more time at 1024x768: not kept.)
         cov = var * dr.fma(m00, m10, m01 * m11)
         # A kernel without negative lobes (the box) keeps non-negative
         # weights: where the texel is large against the kernel the first-order
         # term overshoots (a 1x7 texture's lookup left the texels' range).
         positive = kx_tab.negative_mass == 0.0 and ky_tab.negative_mass == 0.0
-        if split:
-            # Screen offsets of the four points, and the support they widen.
-            opx = (a * (m00 + m01), a * (m00 - m01))
-            opy = (a * (m10 + m11), a * (m10 - m11))
-            rx = rx + a * (dr.abs(m00) + dr.abs(m01))
-            ry = ry + a * (dr.abs(m10) + dr.abs(m11))
         # Half-extents of the support's bounding box (level texels): the
         # octagon's vertices, (+-1, +-(c - 1)) and (+-(c - 1), +-1) in units
         # of the reach (rx, ry), mapped to texels.
@@ -850,16 +822,8 @@ class Lookups:
                 if k:
                     px, py = px + msx, py + msy
                 inside = s + float(k) <= s_end
-                if split:
-                    w = 0.0
-                    for ox, oy in ((opx[0], opy[0]), (-opx[0], -opy[0]),
-                                   (opx[1], opy[1]), (-opx[1], -opy[1])):
-                        (wx, dx), (wy, dy) = pair_x(px + ox), pair_y(py + oy)
-                        w = w + dr.fma(cov * dx, dy, wx * wy)
-                    w = w * 0.25
-                else:
-                    (wx, dx), (wy, dy) = pair_x(px), pair_y(py)
-                    w = dr.fma(cov * dx, dy, wx * wy)
+                (wx, dx), (wy, dy) = pair_x(px), pair_y(py)
+                w = dr.fma(cov * dx, dy, wx * wy)
                 if positive:
                     w = dr.maximum(w, 0.0)
                 w = dr.select(inside, w, 0.0)
@@ -950,16 +914,7 @@ class Lookups:
             t = dr.clip((t - 0.5) * (1.0 / _FILM_BLEND) + 0.5, 0.0, 1.0)
             run0 = run & (t < 1.0)
             run1 = run & (t > 0.0)
-            # Level 0 with large texels: their tents as four points each (see
-            # _TENT_SPLIT_A2); each loop is skipped by packets with no lane.
-            split = (l0u == 0) & (blur0 >= _TENT_SPLIT_FROM)
-            if kernel.is_box or kernel.strata == (1, 1):
-                ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run0)
-            else:
-                ref0, acc0, wsum0, n0 = (
-                    dr.select(split, a, b) for a, b in zip(
-                        self.film_level(uv, fwd, inv, l0u, kernel, run0 & split, split=True),
-                        self.film_level(uv, fwd, inv, l0u, kernel, run0 & _not(split))))
+            ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run0)
             ref1, acc1, wsum1, n1 = self.film_level(uv, fwd, inv, l1u, kernel, run1)
             # A support that holds (almost) no weight: bilinear at that level.
             v0 = self.level_value(uv, ref0, acc0, wsum0, 1e-6, run0, l0u)
