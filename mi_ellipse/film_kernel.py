@@ -96,12 +96,14 @@ REACH_TOLERANCE = 1e-3
 #: corners, |s_x / r_x +- s_y / r_y| <= FilmKernel.corner, the smallest
 #: corner (1 to 2, in steps of 1/20) that leaves out at most this fraction
 #: of the unblurred kernel's absolute mass (blurred rows leave out less).
-#: Both axes' kernels are in their tails there. Measured at 1024x768, 1 spp,
-#: gaussian film (corner 1.4, 18% of the square's area), tunnel: 339 ->
-#: 305 ms (path + bitmap 146 ms); mi-ellipse bench, gaussian film, 1-64 spp:
-#: every texture-only RMSE within +-1.3% (1 spp -0.3 to -1.3%). The box
-#: keeps its square (its corners weigh fully).
-CORNER_TOLERANCE = 1e-3
+#: Both axes' kernels are in their tails there. The gaussian film's corner
+#: at 1 spp is 1.25 (1e-3: 1.4, 18% of the square's area; 2e-3: 1.3; 5e-3:
+#: 1.2); lanczos 1.35, mitchell 1.45, tent 1.65. Measured, 1e-3 against no
+#: cut: every bench RMSE within +-1.3%, the tunnel (1024x768, gaussian film,
+#: interleaved in one process) 5% faster; 3e-3 against 1e-3: every
+#: texture-only RMSE within +-2% (1-64 spp, gaussian film), 4.4% faster.
+#: The box keeps its square (its corners weigh fully).
+CORNER_TOLERANCE = 3e-3
 
 
 def blur_row(sigma):
