@@ -280,7 +280,7 @@ class AxisTable:
         self.positions = -self.extent + np.arange(self.size) * self.step
         rows = [blurred(u, k, sigma, grid) for sigma in self.blurs]
         # (Every row ends in zeros, so that a lookup clipped to the table's
-        # ends reads 0 outside it: Lookups._kernel_at needs no mask.)
+        # ends reads 0 outside it: Lookups._kernel_pair needs no mask.)
         for row in rows:
             row[0] = row[-1] = 0.0
         self.values = np.asarray(rows, np.float32)

@@ -724,8 +724,7 @@ class Lookups:
                     reach)
         # (weight, slope) of a screen offset along x and y.
         pair_x, rx = axis_weight(blur_x, kx_tab, 0, 0)
-        pair_y, ry = axis_weight(blur_y, ky_tab, kernel.y_offset,
-                                 BLUR_ROWS)
+        pair_y, ry = axis_weight(blur_y, ky_tab, kernel.y_offset, BLUR_ROWS)
         # The texel's reconstruction seen in screen space has covariance
         # var M M^T; the rows hold its two variances, and its covariance
         # across the axes enters to first order as cov kx'(s_x) ky'(s_y).
@@ -788,9 +787,9 @@ class Lookups:
         # The support: |s_x| <= rx, |s_y| <= ry (the square of the two
         # reaches), less its corners, |s_x / rx +- s_y / ry| <= kernel.corner
         # (film_kernel.CORNER_TOLERANCE): four strips in texel space.
-        inv_rx, inv_ry = dr.rcp(rx), dr.rcp(ry)
         intervals = (interval_of(msx, mtx, rx), interval_of(msy, mty, ry))
         if corner < 2.0:
+            inv_rx, inv_ry = dr.rcp(rx), dr.rcp(ry)
             intervals += (interval_of(dr.fma(msx, inv_rx, msy * inv_ry),
                                       dr.fma(mtx, inv_rx, mty * inv_ry), corner),
                           interval_of(dr.fma(msx, inv_rx, -msy * inv_ry),
