@@ -141,12 +141,13 @@ class Lookups:
         else:
             # Scalar variants: plain indexing (Dr.Jit has no scalar gather).
             self.buf = pyramid.flat.reshape(-1, self.channels)
-        # Dr.Jit 1.5 cannot differentiate a 4-wide packet gather inside a
-        # symbolic loop in reverse mode ("jit_var_schedule(): not permitted",
-        # or "dirty variable" in a bigger kernel): with gradients tracked,
-        # RGB texels are fetched as three scalar gathers (the padding is 0).
+        # With gradients tracked an RGBA gather stays one packet: its adjoint
+        # is one 4-wide scatter-add per texel, not three scalar ones (plane
+        # of scripts/ad_bench.py, 1024x768: backward 131 -> 92 ms, gradients
+        # equal to 5e-7). It was split into three since the seed, whose EWA
+        # loop of the time Dr.Jit refused to differentiate with packets;
+        # today's loops differentiate with them (the whole suite passes).
         self.track_grad = _is_jit() and dr.grad_enabled(self.buf)
-        self.split_gathers = self.track_grad and self.channels == 4
         # Per-level tables, gathered per lane when the level varies.
         self.widths = [w for w, _ in pyramid.sizes]
         self.heights = [h for _, h in pyramid.sizes]
@@ -235,11 +236,6 @@ class Lookups:
     def gather_index(self, idx, active):
         """Decoded texel ``idx`` (in texels) of the flat buffer."""
         if _is_jit():
-            if self.split_gathers:
-                base = idx * 4
-                texel = self.vec4(*[dr.gather(mi.Float, self.buf, base + c, active)
-                                    for c in range(3)], 0.0)
-                return self.decode(texel)
             return self.decode(dr.gather(self.texel_type, self.buf, idx, active))
         row = self.buf[int(idx)] if active else np.zeros(self.channels, np.float32)
         texel = float(row[0]) if self.channels == 1 else self.vec4(*[float(v) for v in row])
