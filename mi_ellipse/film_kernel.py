@@ -118,6 +118,18 @@ def blur_row(sigma):
 #: render 3e-3 off the film's closed form (tests/test_film_renders.py asks
 #: 2e-3): accuracy first.
 IDENTITY_TOLERANCE = 1e-2
+#: The same above FINE_STRATA strata an axis, where a lookup's other errors
+#: have fallen below the identity's. The gaussian film's kernel for 8 strata
+#: meets 1e-2 at a support of 1 stratum (4.0e-3) and 1e-3 at 1.5 (8.8e-4).
+#: Measured (texture-only RMSE, gaussian film, against the bench's 16384-spp
+#: references; 32 / 64 spp, 8 x 4 / 8 x 8 strata): tunnel 0.00075 / 0.00102
+#: -> 0.00082 / 0.00084 (its 32 -> 64 step had risen by 1.36x), zone plate
+#: 0.00035 / 0.00039 -> 0.00040 / 0.00039, mirror 0.00085 / 0.00086 ->
+#: 0.00087 / 0.00086, plane 0.00118 / 0.00097 unchanged. Not for 4 strata or
+#: fewer: 1e-3 there (the gaussian film's 4 x 4 kernel 1.5 -> 2 strata) took
+#: the tunnel's 16 spp 0.00079 -> 0.00111, its 8 spp 0.00107 -> 0.00120.
+FINE_IDENTITY_TOLERANCE = 1e-3
+FINE_STRATA = 4
 #: Longest kernel support (half-width in strata) tried: it bounds the loop.
 #: At 3 the gaussian film's kernel for 2 strata an axis stopped at 1.1e-2
 #: (its lattice misses the identity at its Nyquist rate; 3.5 gets 9.6e-3),
@@ -207,7 +219,8 @@ def lattice_kernel(f: Callable[[np.ndarray], np.ndarray], radius: float, n: int,
     units, support ``radius`` pixels) and ``n`` strata per pixel along the
     axis: the least-squares solution of the splat identity among kernels of
     half-width 1/2, 1, ..., MAX_SUPPORT strata, the shortest whose error is
-    under :data:`IDENTITY_TOLERANCE` (else the longest).
+    under :data:`IDENTITY_TOLERANCE` (:data:`FINE_IDENTITY_TOLERANCE` above
+    :data:`FINE_STRATA` strata; else the longest).
 
     Returns ``(u, k, support, error)``: ``k`` at the stratum positions ``u``
     (step 1/TABLE_STEPS), unit integral; its half-width in strata; the
@@ -222,7 +235,7 @@ def lattice_kernel(f: Callable[[np.ndarray], np.ndarray], radius: float, n: int,
     for support in np.arange(0.5, MAX_SUPPORT + 1e-9, 0.5):
         u, k, err = _solve(g, radius * n, lattice_offset(n), float(support))
         best = (u, k, float(support), err)
-        if err <= IDENTITY_TOLERANCE:
+        if err <= (IDENTITY_TOLERANCE if n <= FINE_STRATA else FINE_IDENTITY_TOLERANCE):
             break
     return best
 
