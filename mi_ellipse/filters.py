@@ -67,6 +67,22 @@ _FILM_UNROLL = 4
 # 352 ms (gaussian film) and 57, 52, 49 ms (box) for the same RMSE to
 # +-0.0001, but tunnel's box film (0.0080, 0.0082, 0.0084).
 _FILM_BLEND = 0.25
+# Where the box kernel's level-0 lookup magnifies (the texel tent's std
+# along the screen axis it is shorter on, strata: texels 2.4 strata wide):
+# the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss points,
+# the box integral of a bilinear patch, exact within one texel cell, instead
+# of the per-axis closed form, whose first-order covariance misses large
+# texels seen sheared (the plane's near field at 64 spp, rows 144-192:
+# 4.4e-4 -> 15-22e-4 RMSE where the closed form took over from a point
+# bilinear). Measured (texture-only RMSE, box film, 16 / 32 / 64 spp),
+# against the closed form up to BLUR_MAX along the longer axis and one
+# bilinear point beyond: plane 0.00225 / 0.00237 / 0.00171 -> 0.00214 /
+# 0.00211 / 0.00166, zone plate 0.00069 / 0.00073 / 0.00077 -> 0.00064 /
+# 0.00052 / 0.00054, tunnel 0.00147 / 0.00153 / 0.00160 -> 0.00147 / 0.00153
+# / 0.00148, mirror 64 spp 0.00120 -> 0.00107; 1-8 spp unchanged to 1e-5.
+# At 2 on the plane 0.00214 / 0.00224 / 0.00179, at 0.5 4 spp 0.00290 ->
+# 0.00297.
+_BOX_MAGNIFY = 1.0
 # Where a smooth film kernel's level-0 lookup goes over to bilinear: across
 # this range of the texel tent's std along the screen axis it is shorter on
 # (strata; texels 2 to 4 strata wide). The per-axis blurred kernel with its
@@ -684,6 +700,24 @@ class Lookups:
             1.0 / 6.0 if lvl == 0 else 1.0 / 12.0)
         blur_x = dr.sqrt(var * dr.fma(m00, m00, m01 * m01))
         blur_y = dr.sqrt(var * dr.fma(m10, m10, m11 * m11))
+        if not kernel.is_box:
+            # A screen axis along which the texel blurs the kernel more than
+            # the tables' widest row (BLUR_MAX strata; the other axis within
+            # them: non-square strata, texels long on screen) is measured in
+            # strata stretched to make it that row: the kernel along it is
+            # then widened by the stretch, and the row is still about the
+            # texel's tent blurred by a kernel much narrower than it. The
+            # bilinear lookup these lanes took instead point-sampled the
+            # texels along the other axis too (plane, gaussian film,
+            # texture-only RMSE, 16 / 32 / 64 spp: 0.00104 / 0.00118 /
+            # 0.00096 -> 0.00104 / 0.00102 / 0.00096; at 32 spp, 8 x 4 strata,
+            # the near field's rows 144-160 1.6e-3 -> 4.1e-4).
+            stretch_x = BLUR_MAX / dr.maximum(blur_x, BLUR_MAX)
+            stretch_y = BLUR_MAX / dr.maximum(blur_y, BLUR_MAX)
+            m00, m01, m10, m11 = m00 * stretch_x, m01 * stretch_x, m10 * stretch_y, m11 * stretch_y
+            f00, f10 = f00 / stretch_x, f10 / stretch_x
+            f01, f11 = f01 / stretch_y, f11 / stretch_y
+            blur_x, blur_y = blur_x * stretch_x, blur_y * stretch_y
         # Per axis, what weighs a texel: a box's closed form needs the
         # triangle's half-width; a table kernel the start of the row nearest
         # to this lookup's blur (rows at blurs BLUR_MAX (r / (BLUR_ROWS - 1))^2).
@@ -693,8 +727,10 @@ class Lookups:
                 # ``half``: the triangle's CDF differenced at the box's edges,
                 # what its table rows hold, with no gather (measured at
                 # 1024x768, box film, against path + bitmap: plane 2.21x ->
-                # 1.65x, tunnel 2.17x -> 1.65x, mirror 1.73x -> 1.45x).
-                half = dr.maximum(math.sqrt(6.0) * dr.minimum(blur, BLUR_MAX), 1e-4)
+                # 1.65x, tunnel 2.17x -> 1.65x, mirror 1.73x -> 1.45x). It
+                # holds for any blur: an axis beyond BLUR_MAX (the other
+                # within it) is exact too.
+                half = dr.maximum(math.sqrt(6.0) * blur, 1e-4)
                 inv = dr.rcp(2.0 * half * half)
 
                 def cdf(x):
@@ -705,7 +741,7 @@ class Lookups:
                 def pdf(x):
                     return dr.maximum(half - dr.abs(x), 0.0) * (2.0 * inv)
                 return (lambda p: (cdf(p + 0.5) - cdf(p - 0.5), pdf(p + 0.5) - pdf(p - 0.5)),
-                        dr.minimum(tab.support + math.sqrt(6.0) * blur, tab.extent))
+                        tab.support + math.sqrt(6.0) * blur)
             r = dr.minimum(dr.sqrt(blur * (1.0 / BLUR_MAX)) * (BLUR_ROWS - 1),
                            float(BLUR_ROWS - 1))
             r = mi.UInt32(dr.round(r))
@@ -842,13 +878,15 @@ class Lookups:
         a level coarser where the clamp widened the minor axis), blended within
         ``_FILM_BLEND`` of their midpoint (one level elsewhere).
 
-        Degenerate cases as :meth:`ewa`: a footprint below a texel (the
-        kernel's blur by the texel's own reconstruction would exceed the
-        tables' widest, BLUR_MAX strata) is the bilinear lookup, so is an
-        undefined one; an infinite one is the texture's mean. A smooth
-        kernel's lookup goes over to bilinear earlier, across
-        ``_MAGNIFY_BLEND``, where the texels are 2 to 4 strata wide along
-        both screen axes.
+        Degenerate cases as :meth:`ewa`: a footprint below a texel along
+        both screen axes (the kernel's blur by the texel's own
+        reconstruction would exceed the tables' widest, BLUR_MAX strata,
+        along both) is the bilinear lookup, so is an undefined one; an
+        infinite one is the texture's mean. A smooth kernel's lookup goes
+        over to bilinear earlier, across ``_MAGNIFY_BLEND``, where the
+        texels are 2 to 4 strata wide along both screen axes; the box's is
+        the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss
+        points from ``_BOX_MAGNIFY`` on.
         Returns (value, level, texels touched)."""
         _, max_ecc, max_minor, _, _ = params
         e = ellipse_axes(a, b)
@@ -879,23 +917,26 @@ class Lookups:
         l0 = dr.floor(lvl)
         t = lvl - l0
         top = self.level_count - 1
-        # Level-0 blur of a texel's tent in strata, per screen axis: beyond
-        # the tables, the texel is larger than the kernel (magnification).
+        # Level-0 blur of a texel's tent in strata along the screen axis
+        # where it is least: beyond the tables, the texel is larger than the
+        # kernel along both (magnification; one axis beyond them is
+        # stretched to them, or for the box exact: see film_level).
         (m00, m01), (m10, m11) = inv
         var_x, var_y = dr.fma(m00, m00, m01 * m01), dr.fma(m10, m10, m11 * m11)
-        blur0 = dr.sqrt(dr.maximum(var_x, var_y) / 6.0)
+        blur_min = dr.sqrt(dr.minimum(var_x, var_y) / 6.0)
         # Texels large against the strata along both screen axes, for a
         # kernel without a box's edge (a box must be integrated over the
         # texel, not point-sampled): the lookup goes over to bilinear across
         # _MAGNIFY_BLEND (see there).
+        # The box magnifies from _BOX_MAGNIFY on (see there).
         if kernel.is_box:
-            to_bilinear = 0.0
+            to_bilinear, magnify_from = 0.0, _BOX_MAGNIFY
         else:
             lo, hi = _MAGNIFY_BLEND
-            blur_min = dr.sqrt(dr.minimum(var_x, var_y) / 6.0)
             to_bilinear = dr.select(l0 <= 0, dr.clip((blur_min - lo) * (1.0 / (hi - lo)), 0.0,
                                                      1.0), 0.0)
-        magnify = active & _not(huge) & (_not(valid) | ((l0 <= 0) & (blur0 > BLUR_MAX))
+            magnify_from = BLUR_MAX
+        magnify = active & _not(huge) & (_not(valid) | ((l0 <= 0) & (blur_min > magnify_from))
                                          | (to_bilinear >= 1.0))
         at_top = active & _not(magnify) & (huge | (l0 >= top))
         run = active & _not(magnify) & _not(at_top)
@@ -921,10 +962,27 @@ class Lookups:
 
         value, count = self.branch(run, levels, no_levels, (uv, l0, t))
         some = magnify | partly
-        value = self.branch(some, lambda uv, v, w: blend(v, self.bilinear(uv, some), w),
+        taps = 1
+        if kernel.is_box:
+            # The stratum's 2 x 2 Gauss points (+-1 / (2 sqrt 3) strata per
+            # axis) in uv; an undefined map's lanes take the centre.
+            taps = 4
+            g = 0.5 / math.sqrt(3.0)
+            scale = mi.Vector2f(g / self.w0, g / self.h0)
+            da = dr.select(valid, ua * scale, mi.Vector2f(0.0))
+            db = dr.select(valid, ub * scale, mi.Vector2f(0.0))
+
+            def magnified(uv, active):
+                acc = self.zero()
+                for ox, oy in ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)):
+                    acc = acc + self.bilinear(mi.Point2f(uv + ox * da + oy * db), active)
+                return acc * 0.25
+        else:
+            magnified = self.bilinear
+        value = self.branch(some, lambda uv, v, w: blend(v, magnified(uv, some), w),
                             lambda uv, v, w: v,
                             (uv, value, dr.select(magnify, 1.0, to_bilinear)))
         value = dr.select(at_top, self.coarsest(at_top), value)
         level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
-        count = dr.select(run, count + dr.select(partly, 4, 0), dr.select(magnify, 4, 1))
+        count = dr.select(run, count + dr.select(partly, 4, 0), dr.select(magnify, 4 * taps, 1))
         return value, level, count

@@ -145,14 +145,16 @@ def _oracle_errors(seed, name, wrap, min_minor, max_major, n=24, strata=(1, 1),
     white-noise texels; random Jacobians
     with minor and major singular values in [min_minor, max_major] level-0
     texels a stratum, or with ``aligned`` texel axes along the screen axes
-    and per-axis scales in that range) against :func:`oracle`."""
+    and per-axis scales in that range, or in the ranges ``aligned`` gives
+    for x and y) against :func:`oracle`."""
     rng = np.random.default_rng(seed)
     data = rng.random((H, W, 3)).astype(np.float32)
     tex = _texture(data, wrap)
     kernel = fk.film_kernel(_rfilter(name), *strata)
     tex.set_film_kernel(kernel)
     if aligned:
-        a, b = np.exp(rng.uniform(np.log(min_minor), np.log(max_major), (2, n)))
+        ranges = aligned if isinstance(aligned, tuple) else ((min_minor, max_major),) * 2
+        a, b = (np.exp(rng.uniform(np.log(lo), np.log(hi), n)) for lo, hi in ranges)
         zero = np.zeros(n)
         jac = np.stack([a / W, zero, zero, b / H], axis=1).astype(np.float32)
     else:
@@ -343,3 +345,30 @@ def test13_blur_rows_resolve_texels_as_wide_as_strata(variant_llvm_ad_rgb, name)
     the per-axis model's own error, see filters.Lookups.film_level.)"""
     err = _oracle_errors(17, name, "repeat", 0.25, 1.0, n=32, strata=(2, 2), aligned=True)
     assert np.median(err) <= 4e-3 and np.max(err) <= 1.5e-2, (np.median(err), np.max(err))
+
+
+def test14_box_magnifies_with_the_strata_gauss_points(variant_llvm_ad_rgb):
+    """Box film, texels 2.4 to 10 strata wide, random rotations: the lookup
+    is the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss
+    points (filters._BOX_MAGNIFY), within 1e-3 of the box integral at the
+    median and 1.5e-2 at most (measured 1.4e-4 and 7.7e-3). The per-axis
+    closed form it replaced there was 2.3e-2 / 2.8e-1 off, one bilinear
+    point at the stratum's centre 2.4e-3 / 4.3e-2."""
+    err = _oracle_errors(3, "box", "repeat", 0.1, 0.41, n=48)
+    assert np.median(err) <= 1e-3 and np.max(err) <= 1.5e-2, (np.median(err), np.max(err))
+
+
+@pytest.mark.parametrize("name", ["box", "gaussian", "lanczos"])
+def test15_texels_long_along_one_axis_of_non_square_strata(variant_llvm_ad_rgb, name):
+    """8 x 4 strata (32 spp), texels 16 to 100 strata long along x and 0.5
+    to 3.3 along y: along x the texel blurs the kernel beyond the tables
+    (film_kernel.BLUR_MAX), along y it does not. The lookup stretches the x
+    axis to the tables (the box: its closed form, for any blur) and must
+    agree with the integrated bilinear texture to 3e-3 at the median and
+    3e-2 at most (measured 1.3e-3 / 1.5e-2 for the smooth kernels, 2.4e-6 /
+    4.8e-3 for the box); the bilinear lookup these lanes took before, one
+    point along y too, was 0.9-1.2e-2 / 0.23-0.25 off (the plane's near
+    field at 32 spp)."""
+    err = _oracle_errors(4, name, "repeat", 0, 0, n=48, strata=(8, 4),
+                         aligned=((0.01, 0.06), (0.3, 2.0)))
+    assert np.median(err) <= 3e-3 and np.max(err) <= 3e-2, (np.median(err), np.max(err))
