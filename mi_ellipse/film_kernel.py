@@ -21,7 +21,8 @@ zero near one pixel, small negative lobes beyond).
 
 :func:`lattice_kernel` solves this numerically from any filter's ``eval``:
 the least-squares kernel (piecewise linear on TABLE_STEPS nodes a stratum,
-lightly smoothed) of the splat identity on a fine grid of y, among supports
+lightly smoothed, its second moment held to that of C F / D: the film's
+response to smooth textures exact) of the splat identity on a fine grid of y, among supports
 of 1/2 to MAX_SUPPORT strata the shortest whose identity holds to
 :data:`IDENTITY_TOLERANCE` (an FFT of K = C F / D was tried first: for even
 ``n`` D vanishes at the lattice's Nyquist rate, and the regularised kernels
@@ -191,9 +192,24 @@ def _identity_system(g, radius_u: float, c: float, support: float):
     return A, C * g(ys), m
 
 
+def second_moment_target(g, radius_u: float, c: float) -> float:
+    """The second moment (strata^2) a unit kernel needs for textures smooth
+    on the strata's scale: K = C F / D to second order at w = 0, i.e. the
+    filter's own second moment less that of its samples on the lattice
+    (offset ``c``). About 0 for filters that are smooth on the lattice (the
+    gaussian from 2 strata an axis on), 1/6 for the tent at odd strata
+    (whose exact kernel is the stratum's tent)."""
+    fine = np.arange(-radius_u - 1.0, radius_u + 1.0, 1.0 / (4 * _FINE))
+    gf = g(fine)
+    lattice = np.arange(-math.ceil(radius_u) - 2, math.ceil(radius_u) + 3) + c
+    gl = g(lattice)
+    return float(np.sum(gf * fine ** 2) / np.sum(gf) - np.sum(gl * lattice ** 2) / np.sum(gl))
+
+
 def _solve(g, radius_u: float, c: float, support: float):
-    """Least-squares kernel of half-width ``support`` (strata): returns (u,
-    k, relative RMS error of the identity)."""
+    """Least-squares kernel of half-width ``support`` (strata), its second
+    moment held to :func:`second_moment_target`: returns (u, k, relative
+    RMS error of the identity)."""
     A, b, m = _identity_system(g, radius_u, c, support)
     # A light second-difference penalty: where the identity leaves the
     # kernel free (frequencies the lattice cannot see) it stays smooth.
@@ -204,10 +220,25 @@ def _solve(g, radius_u: float, c: float, support: float):
                 second[i, abs(i + o)] += v
     rms_b = np.linalg.norm(b) / math.sqrt(len(b))
     penalty = _SMOOTHNESS * rms_b * math.sqrt(len(b) / m)
-    k = np.linalg.lstsq(np.vstack([A, penalty * second]),
-                        np.concatenate([b, np.zeros(m)]), rcond=None)[0]
-    err = float(np.sqrt(np.mean((A @ k - b) ** 2) / np.mean(b ** 2)))
+    # The second moment, sum k(u) (u^2 - m2) = 0 over the symmetric nodes,
+    # as one row weighed far above the identity's: the least-squares kernel
+    # alone missed it by up to 0.04 strata^2 (gaussian film, 3 strata: -0.042
+    # at 2 strata' support), a blur or sharpening of every texture detail
+    # the lattice resolves. Measured (mi-ellipse bench scenes, gaussian
+    # film, texture-only RMSE, 1 / 2 / 3 spp): zone plate 0.00212 / 0.00122
+    # / 0.00146 -> 0.00166 / 0.00104 / 0.00089, tunnel 0.00408 / 0.00299 /
+    # 0.00294 -> 0.00334 / 0.00267 / 0.00237, plane 0.00516 / 0.00290 /
+    # 0.00265 -> 0.00498 / 0.00264 / 0.00231, mirror 0.00295 / 0.00213 /
+    # 0.00214 -> 0.00252 / 0.00186 / 0.00175; 4-64 spp within +-2%. The
+    # supports chosen stay the same.
     h = 1.0 / TABLE_STEPS
+    nodes = np.arange(m) * h
+    moment = (nodes ** 2 - second_moment_target(g, radius_u, c)) * np.where(
+        np.arange(m) == 0, 1.0, 2.0)
+    moment *= 100.0 * np.linalg.norm(b) / np.linalg.norm(moment)
+    k = np.linalg.lstsq(np.vstack([A, penalty * second, moment[None, :]]),
+                        np.concatenate([b, np.zeros(m), [0.0]]), rcond=None)[0]
+    err = float(np.sqrt(np.mean((A @ k - b) ** 2) / np.mean(b ** 2)))
     u = np.arange(-m, m + 1) * h
     k_full = np.concatenate([[0.0], k[:0:-1], k, [0.0]])  # k(+-support) = 0
     return u, k_full / (np.sum(k_full) * h), err

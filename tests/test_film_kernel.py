@@ -372,3 +372,26 @@ def test15_texels_long_along_one_axis_of_non_square_strata(variant_llvm_ad_rgb, 
     err = _oracle_errors(4, name, "repeat", 0, 0, n=48, strata=(8, 4),
                          aligned=((0.01, 0.06), (0.3, 2.0)))
     assert np.median(err) <= 3e-3 and np.max(err) <= 3e-2, (np.median(err), np.max(err))
+
+
+@pytest.mark.parametrize("name", ["gaussian", "mitchell", "catmullrom", "lanczos"])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 8])
+def test16_splatted_kernel_keeps_the_films_variance(variant_scalar_rgb, name, n):
+    """The film's splat of the kernel over n strata an axis, sum_j f(s_j)
+    k(y - s_j), has the film's own second moment (to 1e-3 strata^2;
+    measured 1e-4 at most): textures smooth on the strata's scale are then
+    neither blurred nor sharpened against the film's reference. (The
+    least-squares kernel without its moment row missed it by up to 0.043,
+    the gaussian film at 3 strata: its 3-spp renders were worse than 2
+    spp's.) Both moments by dense sums, from the rfilter's eval."""
+    rf = _rfilter(name)
+    kx = fk.film_kernel(rf, n, n).tables[0]
+    R = rf.radius() * n
+    lattice = np.arange(-math.ceil(R) - 2, math.ceil(R) + 3) + fk.lattice_offset(n)
+    fj = np.array([rf.eval(float(s / n)) for s in lattice])
+    y = np.arange(-R - 6.0, R + 6.0, 1 / 512.0)
+    splat = sum(w * kx.eval(y - s) for s, w in zip(lattice, fj) if w != 0.0)
+    x = np.linspace(-R, R, 20001)
+    fx = np.array([rf.eval(float(v / n)) for v in x])
+    diff = np.sum(splat * y * y) / np.sum(splat) - np.sum(fx * x * x) / np.sum(fx)
+    assert abs(diff) <= 1e-3, diff
