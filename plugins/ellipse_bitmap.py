@@ -249,11 +249,18 @@ def _define_class():
         non-power-of-two pyramids, is what the stability suite checks).
 
         Degenerate cases, on purpose: footprints whose major radius is below
-        one texel are magnified, a bilinear lookup at level 0 (with a film
-        kernel other than the box, blended into it where the texels are 2 to
-        4 strata wide: there the bilinear interpolant is the closer to the
-        kernel's integral, 1e-3 against 2e-2 at the median for texels 4-10
-        strata wide). A Jacobian with
+        one texel are magnified, a bilinear lookup at level 0. With a film
+        kernel: a smooth kernel's lookup is blended into the bilinear one
+        where the texels are 2 to 4 strata wide along both screen axes
+        (there the bilinear interpolant is the closer to the kernel's
+        integral, 1e-3 against 2e-2 at the median for texels 4-10 strata
+        wide); the box's is, from texels 2.4 strata wide, the mean of the
+        bilinear interpolant at the stratum's 2 x 2 Gauss points (the box
+        integral of a bilinear patch; 1.4e-4 at the median on the oracle,
+        where the per-axis weights were 2.3e-2 off). A texel longer than
+        the kernel's tables along one screen axis only (non-square strata)
+        is not magnified: a smooth kernel reads that axis stretched to its
+        widest row, the box's closed form takes any length. A Jacobian with
         NaN or all zeros (no footprint, e.g. an integrator that does not fill
         it) also gives the bilinear lookup. An infinite footprint gives the
         texture's mean (the 1x1 top level), and so does a NaN or infinite uv
