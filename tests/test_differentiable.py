@@ -268,3 +268,36 @@ def test08_uv_gradient_matches_finite_differences(variant_llvm_ad_rgb, filter_ty
     # edge): there the difference quotient straddles two slopes.
     close = np.abs(grad - fd) <= 0.05 * np.max(np.abs(fd))
     assert np.mean(close) >= 0.9, (grad, fd)
+
+
+@pytest.mark.parametrize("rfilter,strata", [("box", (1, 1)), ("box", (2, 2)),
+                                            ("gaussian", (1, 1)), ("gaussian", (4, 2))])
+def test09_film_kernel_gradient_matches_finite_differences(variant_llvm_ad_rgb, rfilter,
+                                                           strata):
+    """The film-matched kernel (kernel=film, as ellipse_path reports it),
+    reverse mode against central differences on every texel, with
+    footprints from magnified to a few texels a stratum, four of them
+    axis-aligned and long along one screen axis: the magnified branches
+    (the box's Gauss points, a smooth kernel's bilinear blend; 6-8 of the
+    24 lookups here) carry their gradients as the kernel sums do."""
+    from mi_ellipse import film_kernel as fk
+    H, W = 6, 7
+    rng = np.random.default_rng(11 + strata[0])
+    data = rng.random((H, W, 3)).astype(np.float32)
+    tex, params = _texture(data, "ewa")
+    tex.set_film_kernel(fk.film_kernel(mi.load_dict({"type": rfilter}), *strata))
+    uv, jac = _footprints(rng, 24, (H, W), scale=(0.005, 1.5))
+    jac[:4, 1:3] = 0.0                      # axis-aligned ...
+    jac[:4, 0] *= 0.02                      # ... and long along one screen axis
+    si, coef = _si(uv, jac), rng.uniform(-1, 1, (24, 3))
+    grad = _reverse_gradient(tex, params, si, coef)
+    eps = 0.25
+    fd = np.zeros_like(data)
+    for idx in np.ndindex(*data.shape):
+        plus, minus = data.copy(), data.copy()
+        plus[idx] += eps
+        minus[idx] -= eps
+        fd[idx] = (_loss_at(tex, params, plus, si, coef) -
+                   _loss_at(tex, params, minus, si, coef)) / (2 * eps)
+    assert np.max(np.abs(grad - fd)) <= 1e-3 * np.max(np.abs(fd))
+    np.testing.assert_allclose(grad.sum((0, 1)), coef.sum(0), atol=1e-4)
