@@ -83,6 +83,16 @@ _FILM_BLEND = 0.25
 # At 2 on the plane 0.00214 / 0.00224 / 0.00179, at 0.5 4 spp 0.00290 ->
 # 0.00297.
 _BOX_MAGNIFY = 1.0
+# The same for texels seen sheared, from this blur on where the correlation
+# of the texel's screen-space reconstruction across the screen axes exceeds
+# the second value (0 for texels aligned with them, for which the closed
+# form is exact; the Gauss points are exact within a cell however it is
+# turned). Measured (texture-only RMSE, box film, 16 / 32 / 64 spp): tunnel
+# 0.00147 / 0.00153 / 0.00148 -> 0.00137 / 0.00137 / 0.00123 (its 16 -> 32
+# rise gone), the zone plate, the plane and the mirror unchanged to 1e-5, 1-8
+# spp unchanged everywhere; (0.3, 0.3) took the zone plate's 1 spp 0.00070
+# -> 0.00103, (0.5, 0.5) the tunnel's 32 spp to 0.00142.
+_BOX_MAGNIFY_SHEARED = (0.4, 0.5)
 # Where a smooth film kernel's level-0 lookup goes over to bilinear: across
 # this range of the texel tent's std along the screen axis it is shorter on
 # (strata; texels 2 to 4 strata wide). The per-axis blurred kernel with its
@@ -928,9 +938,13 @@ class Lookups:
         # kernel without a box's edge (a box must be integrated over the
         # texel, not point-sampled): the lookup goes over to bilinear across
         # _MAGNIFY_BLEND (see there).
-        # The box magnifies from _BOX_MAGNIFY on (see there).
+        # The box magnifies from _BOX_MAGNIFY on, sheared texels earlier
+        # (_BOX_MAGNIFY_SHEARED; see there).
         if kernel.is_box:
-            to_bilinear, magnify_from = 0.0, _BOX_MAGNIFY
+            sheared_from, correlation = _BOX_MAGNIFY_SHEARED
+            rho = dr.abs(dr.fma(m00, m10, m01 * m11)) * dr.rsqrt(dr.maximum(var_x * var_y, 1e-30))
+            to_bilinear = 0.0
+            magnify_from = dr.select(rho > correlation, sheared_from, _BOX_MAGNIFY)
         else:
             lo, hi = _MAGNIFY_BLEND
             to_bilinear = dr.select(l0 <= 0, dr.clip((blur_min - lo) * (1.0 / (hi - lo)), 0.0,

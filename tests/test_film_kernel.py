@@ -395,3 +395,15 @@ def test16_splatted_kernel_keeps_the_films_variance(variant_scalar_rgb, name, n)
     fx = np.array([rf.eval(float(v / n)) for v in x])
     diff = np.sum(splat * y * y) / np.sum(splat) - np.sum(fx * x * x) / np.sum(fx)
     assert abs(diff) <= 1e-3, diff
+
+
+def test17_box_magnifies_sheared_texels_earlier(variant_llvm_ad_rgb):
+    """Box film, texels 1 to 2.4 strata wide, random rotations and shears:
+    where the texel's screen-space reconstruction is correlated across the
+    screen axes (filters._BOX_MAGNIFY_SHEARED) the lookup takes the
+    stratum's Gauss points from 1 stratum on, and its worst error against
+    the box integral is 4.5e-2 at most (measured 3.3e-2; the per-axis
+    closed form alone, aligned or not, 6.3e-2), 7e-3 at the median
+    (5.3e-3; 6.1e-3)."""
+    err = _oracle_errors(21, "box", "repeat", 0.41, 1.0, n=64)
+    assert np.max(err) <= 4.5e-2 and np.median(err) <= 7e-3, (np.max(err), np.median(err))
