@@ -171,7 +171,13 @@ def _identity_system(g, radius_u: float, c: float, support: float):
     The kernel is symmetric, piecewise linear on nodes ``i / TABLE_STEPS``
     (``|u| < support``; zero at ``support``); row y of ``A k`` is
     ``sum_j g(s_j) k(y - s_j)`` on a fine grid of y, ``b`` the target
-    ``C g(y)`` with ``C = sum_j g(s_j) / int g``."""
+    ``C g(y)`` with ``C = sum_j g(s_j) / int g``. Also returns the second
+    moment (strata^2) a unit kernel needs for textures smooth on the
+    strata's scale: K = C F / D to second order at w = 0, i.e. the filter's
+    own second moment less that of its samples on the lattice (about 0 for
+    filters smooth on the lattice, the gaussian from 2 strata an axis on;
+    1/6 for the tent at odd strata, whose exact kernel is the stratum's
+    tent)."""
     h = 1.0 / TABLE_STEPS
     m = int(round(support / h))
     lattice = np.arange(-math.ceil(radius_u) - 2, math.ceil(radius_u) + 3) + c
@@ -188,29 +194,18 @@ def _identity_system(g, radius_u: float, c: float, support: float):
             ok = idx < m
             np.add.at(A, (np.nonzero(ok)[0], idx[ok]), wj * wt[ok])
     fine = np.arange(-radius_u - 1.0, radius_u + 1.0, 1.0 / (4 * _FINE))
-    C = float(np.sum(weights)) / (float(np.sum(g(fine))) / (4 * _FINE))
-    return A, C * g(ys), m
-
-
-def second_moment_target(g, radius_u: float, c: float) -> float:
-    """The second moment (strata^2) a unit kernel needs for textures smooth
-    on the strata's scale: K = C F / D to second order at w = 0, i.e. the
-    filter's own second moment less that of its samples on the lattice
-    (offset ``c``). About 0 for filters that are smooth on the lattice (the
-    gaussian from 2 strata an axis on), 1/6 for the tent at odd strata
-    (whose exact kernel is the stratum's tent)."""
-    fine = np.arange(-radius_u - 1.0, radius_u + 1.0, 1.0 / (4 * _FINE))
-    gf = g(fine)
-    lattice = np.arange(-math.ceil(radius_u) - 2, math.ceil(radius_u) + 3) + c
-    gl = g(lattice)
-    return float(np.sum(gf * fine ** 2) / np.sum(gf) - np.sum(gl * lattice ** 2) / np.sum(gl))
+    g_fine = g(fine)
+    C = float(np.sum(weights)) / (float(np.sum(g_fine)) / (4 * _FINE))
+    m2 = float(np.sum(g_fine * fine ** 2) / np.sum(g_fine)
+               - np.sum(weights * lattice ** 2) / np.sum(weights))
+    return A, C * g(ys), m, m2
 
 
 def _solve(g, radius_u: float, c: float, support: float):
     """Least-squares kernel of half-width ``support`` (strata), its second
-    moment held to :func:`second_moment_target`: returns (u, k, relative
-    RMS error of the identity)."""
-    A, b, m = _identity_system(g, radius_u, c, support)
+    moment held to the one :func:`_identity_system` gives: returns (u, k,
+    relative RMS error of the identity)."""
+    A, b, m, m2 = _identity_system(g, radius_u, c, support)
     # A light second-difference penalty: where the identity leaves the
     # kernel free (frequencies the lattice cannot see) it stays smooth.
     second = np.zeros((m, m))
@@ -233,7 +228,7 @@ def _solve(g, radius_u: float, c: float, support: float):
     # supports chosen stay the same.
     h = 1.0 / TABLE_STEPS
     nodes = np.arange(m) * h
-    moment = (nodes ** 2 - second_moment_target(g, radius_u, c)) * np.where(
+    moment = (nodes ** 2 - m2) * np.where(
         np.arange(m) == 0, 1.0, 2.0)
     moment *= 100.0 * np.linalg.norm(b) / np.linalg.norm(moment)
     k = np.linalg.lstsq(np.vstack([A, penalty * second, moment[None, :]]),
