@@ -56,6 +56,20 @@ def _loss_at(tex, params, data, si, coef):
         return float(_loss(tex, si, coef).numpy()[0])
 
 
+def _central_differences(tex, params, data, si, coef, eps=0.25):
+    """d loss / d texel by central differences on every texel. The lookups
+    are linear in the texels: f(x + h) - f(x - h) over 2h is exact up to
+    rounding."""
+    fd = np.zeros_like(data)
+    for idx in np.ndindex(*data.shape):
+        plus, minus = data.copy(), data.copy()
+        plus[idx] += eps
+        minus[idx] -= eps
+        fd[idx] = (_loss_at(tex, params, plus, si, coef) -
+                   _loss_at(tex, params, minus, si, coef)) / (2 * eps)
+    return fd
+
+
 def _footprints(rng, n, shape, scale=(0.08, 0.5)):
     """Random uv and Jacobians with minor radii of about one to a few
     texels on a small texture, so that several levels are blended."""
@@ -116,15 +130,7 @@ def test03_reverse_gradient_matches_finite_differences(variant_llvm_ad_rgb, filt
     uv, jac = _footprints(rng, 16, (H, W), scale=(0.1, 1.5))
     si, coef = _si(uv, jac), rng.uniform(-1, 1, (16, 3))
     grad = _reverse_gradient(tex, params, si, coef)
-    # Linear in the texels: f(x + h) - f(x - h) over 2h is exact up to rounding.
-    eps = 0.25
-    fd = np.zeros_like(data)
-    for idx in np.ndindex(*data.shape):
-        plus, minus = data.copy(), data.copy()
-        plus[idx] += eps
-        minus[idx] -= eps
-        fd[idx] = (_loss_at(tex, params, plus, si, coef) -
-                   _loss_at(tex, params, minus, si, coef)) / (2 * eps)
+    fd = _central_differences(tex, params, data, si, coef)
     assert np.max(np.abs(grad - fd)) <= 1e-3 * np.max(np.abs(fd))
     # A normalised filter: each lookup's weights sum to one per channel.
     np.testing.assert_allclose(grad.sum((0, 1)), coef.sum(0), atol=1e-5)
@@ -291,13 +297,6 @@ def test09_film_kernel_gradient_matches_finite_differences(variant_llvm_ad_rgb, 
     jac[:4, 0] *= 0.02                      # ... and long along one screen axis
     si, coef = _si(uv, jac), rng.uniform(-1, 1, (24, 3))
     grad = _reverse_gradient(tex, params, si, coef)
-    eps = 0.25
-    fd = np.zeros_like(data)
-    for idx in np.ndindex(*data.shape):
-        plus, minus = data.copy(), data.copy()
-        plus[idx] += eps
-        minus[idx] -= eps
-        fd[idx] = (_loss_at(tex, params, plus, si, coef) -
-                   _loss_at(tex, params, minus, si, coef)) / (2 * eps)
+    fd = _central_differences(tex, params, data, si, coef)
     assert np.max(np.abs(grad - fd)) <= 1e-3 * np.max(np.abs(fd))
     np.testing.assert_allclose(grad.sum((0, 1)), coef.sum(0), atol=1e-4)
