@@ -896,7 +896,8 @@ class Lookups:
         over to bilinear earlier, across ``_MAGNIFY_BLEND``, where the
         texels are 2 to 4 strata wide along both screen axes; the box's is
         the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss
-        points from ``_BOX_MAGNIFY`` on.
+        points from ``_BOX_MAGNIFY`` on (``_BOX_MAGNIFY_SHEARED`` for texels
+        seen sheared).
         Returns (value, level, texels touched)."""
         _, max_ecc, max_minor, _, _ = params
         e = ellipse_axes(a, b)
@@ -934,12 +935,11 @@ class Lookups:
         (m00, m01), (m10, m11) = inv
         var_x, var_y = dr.fma(m00, m00, m01 * m01), dr.fma(m10, m10, m11 * m11)
         blur_min = dr.sqrt(dr.minimum(var_x, var_y) / 6.0)
-        # Texels large against the strata along both screen axes, for a
-        # kernel without a box's edge (a box must be integrated over the
-        # texel, not point-sampled): the lookup goes over to bilinear across
-        # _MAGNIFY_BLEND (see there).
-        # The box magnifies from _BOX_MAGNIFY on, sheared texels earlier
-        # (_BOX_MAGNIFY_SHEARED; see there).
+        # Texels large against the strata along both screen axes: a kernel
+        # without a box's edge goes over to bilinear across _MAGNIFY_BLEND;
+        # the box (integrated over the texel, not point-sampled) magnifies
+        # from _BOX_MAGNIFY on, sheared texels from _BOX_MAGNIFY_SHEARED
+        # (see there).
         if kernel.is_box:
             sheared_from, correlation = _BOX_MAGNIFY_SHEARED
             rho = dr.abs(dr.fma(m00, m10, m01 * m11)) * dr.rsqrt(dr.maximum(var_x * var_y, 1e-30))
