@@ -1045,13 +1045,24 @@ def _define_class():
                         # ------ Evaluate BSDF * cos(theta) and sample direction -------
                         sample_1 = sampler.next_1d()
                         sample_2 = sampler.next_2d()
-                        with dr.resume_grad(when=adjoint):
-                            # (Attached: bsdf_val; the sample is detached below.)
+                        if dr.hint(primal, mode="scalar"):
                             bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
                                 bsdf_ctx, si, wo, sample_1, sample_2, active)
-                        if dr.hint(adjoint, mode="scalar"):
-                            bsdf_pdf, bsdf_sample, bsdf_weight = dr.detach(
-                                (bsdf_pdf, bsdf_sample, bsdf_weight))
+                        else:
+                            # As `prb`: the sample detached (the same as the
+                            # primal's), the value at the emitter sample with
+                            # gradients, on its lanes only. One call with
+                            # gradients would look the texture up twice with
+                            # them (AD lookups run both sides of their
+                            # branches) and on every active lane. Measured
+                            # (scripts/ad_bench.py's Cornell box, 512^2, 4 spp,
+                            # max_depth 2, medians of 5 in one process):
+                            # backward 440 -> 388 ms, prb 213 ms.
+                            bsdf_sample, bsdf_weight = bsdf.sample(
+                                bsdf_ctx, si, sample_1, sample_2, active)
+                            with dr.resume_grad():
+                                bsdf_val, bsdf_pdf = bsdf.eval_pdf(bsdf_ctx, si, wo, active_em)
+                            bsdf_pdf = dr.detach(bsdf_pdf)
 
                         # --------------- Emitter sampling contribution ----------------
                         mis_em = dr.select(ds.delta, 1.0, _mis_weight(ds.pdf, bsdf_pdf))
