@@ -139,7 +139,15 @@ FULL = Plan(
             ("ewa", "max_eccentricity", (4.0, 16.0, 32.0), (1, 4)),
             ("ewa", "max_minor_texels", (0.5, 2.0, 4.0), (1, 4)),
             ("anisotropic", "max_eccentricity", (4.0, 16.0), (1,))),
-    reference=ReferenceSpec(spp=16384, supersample=8),
+    # 16x finer, not 8x: a film reference weighs each sub-pixel's box mean by
+    # the rfilter at its centre, which blurs it by a sub-pixel's box (h^2 / 12
+    # px^2). Against Mitsuba's own path + bitmap rendered with the gaussian
+    # film at 16384 spp, the tunnel's 8x reference was 0.00173 off (texture
+    # pixels; 0.00165 from the two references' noise), the 16x one 0.00159
+    # (0.00159): with the 8x one ewa's 16 / 32 / 64 spp error rose (0.00080
+    # / 0.00083 / 0.00085), with the 16x one it falls (0.00051 / 0.00050 /
+    # 0.00048). 90 s against 75 s for the tunnel, 1.7 GB.
+    reference=ReferenceSpec(spp=16384, supersample=16),
     scenes=("plane.xml", "zoneplate.xml", "tunnel.xml", "mirror.xml"),
     ewa_spp=(1, 2, 3, 4, 8, 16, 32, 64),
 )
