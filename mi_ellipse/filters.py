@@ -105,6 +105,22 @@ _BOX_MAGNIFY_SHEARED = (0.4, 0.5)
 # -> 0.00068, tunnel 0.00112 -> 0.00105, mirror 0.00135 -> 0.00123 (from 1
 # to 2 strata the zone plate's box film got worse, hence not for the box).
 _MAGNIFY_BLEND = (0.8, 1.6)
+# The same range for texels whose axes lie along the screen's (the blend
+# range slides linearly between the two with sin 2 theta of the more turned
+# texel axis): for them the per-axis kernel is exact but for the tables, and
+# the bilinear point is not. Level-0 oracle (white-noise texels, gaussian
+# film, 1x1 / 4x4 strata, median / max error), texels 4-6 strata: aligned
+# closed form 1.4e-3 / 8.3e-3, bilinear 2.1e-3 / 1.4e-2; turned at random,
+# closed form 2.0e-2 / 4.5e-2, bilinear 2.1e-3 / 1.3e-2. Renders (256x192,
+# gaussian film, texture-only RMSE against the 16x references, 8 / 16 / 32
+# / 64 spp): zone plate 0.00036 / 0.00040 / 0.00022 / 0.00020 -> 0.00038 /
+# 0.00034 / 0.00023 / 0.00020 (its 8 -> 16 rise gone: the near field's
+# texels, 4 strata wide and about aligned, had gone bilinear at 16 spp),
+# mirror 64 spp 0.00053 -> 0.00048, plane and tunnel within 1e-5; 1024x768
+# 1 spp time: tunnel unchanged, plane +4%. (1.2, 2.4) left the plane's 16
+# -> 32 spp step at 0.00082 / 0.00081; a turned texel's earlier range, (0.6,
+# 1.2), took the plane's 32 spp to 0.00081 for 0.00078.)
+_MAGNIFY_BLEND_ALIGNED = (1.6, 2.8)
 _LOG2_E = 1.0 / math.log(2.0)
 
 
@@ -894,7 +910,9 @@ class Lookups:
         along both) is the bilinear lookup, so is an undefined one; an
         infinite one is the texture's mean. A smooth kernel's lookup goes
         over to bilinear earlier, across ``_MAGNIFY_BLEND``, where the
-        texels are 2 to 4 strata wide along both screen axes; the box's is
+        texels are 2 to 4 strata wide along both screen axes (4 to 7,
+        ``_MAGNIFY_BLEND_ALIGNED``, for texels whose axes lie along the
+        screen's, the range sliding with their turn); the box's is
         the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss
         points from ``_BOX_MAGNIFY`` on (``_BOX_MAGNIFY_SHEARED`` for texels
         seen sheared).
@@ -936,7 +954,8 @@ class Lookups:
         var_x, var_y = dr.fma(m00, m00, m01 * m01), dr.fma(m10, m10, m11 * m11)
         blur_min = dr.sqrt(dr.minimum(var_x, var_y) / 6.0)
         # Texels large against the strata along both screen axes: a kernel
-        # without a box's edge goes over to bilinear across _MAGNIFY_BLEND;
+        # without a box's edge goes over to bilinear across _MAGNIFY_BLEND
+        # (later, _MAGNIFY_BLEND_ALIGNED, for texels along the screen axes);
         # the box (integrated over the texel, not point-sampled) magnifies
         # from _BOX_MAGNIFY on, sheared texels from _BOX_MAGNIFY_SHEARED
         # (see there).
@@ -947,7 +966,15 @@ class Lookups:
             magnify_from = dr.select(rho > correlation, sheared_from, _BOX_MAGNIFY)
         else:
             lo, hi = _MAGNIFY_BLEND
-            to_bilinear = dr.select(l0 <= 0, dr.clip((blur_min - lo) * (1.0 / (hi - lo)), 0.0,
+            # How far the texel's axes are turned from the screen's: sin 2
+            # theta of the more turned one (0 along the axes, 1 at 45 deg).
+            turn_u = 2.0 * dr.abs(m00 * m10) / dr.maximum(dr.fma(m00, m00, m10 * m10), 1e-30)
+            turn_v = 2.0 * dr.abs(m01 * m11) / dr.maximum(dr.fma(m01, m01, m11 * m11), 1e-30)
+            turn = dr.minimum(dr.maximum(turn_u, turn_v), 1.0)
+            lo_aligned, hi_aligned = _MAGNIFY_BLEND_ALIGNED
+            lo = dr.fma(lo - lo_aligned, turn, lo_aligned)
+            hi = dr.fma(hi - hi_aligned, turn, hi_aligned)
+            to_bilinear = dr.select(l0 <= 0, dr.clip((blur_min - lo) / (hi - lo), 0.0,
                                                      1.0), 0.0)
             magnify_from = BLUR_MAX
         magnify = active & _not(huge) & (_not(valid) | ((l0 <= 0) & (blur_min > magnify_from))

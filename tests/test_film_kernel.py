@@ -407,3 +407,19 @@ def test17_box_magnifies_sheared_texels_earlier(variant_llvm_ad_rgb):
     (5.3e-3; 6.1e-3)."""
     err = _oracle_errors(21, "box", "repeat", 0.41, 1.0, n=64)
     assert np.max(err) <= 4.5e-2 and np.median(err) <= 7e-3, (np.max(err), np.median(err))
+
+
+@pytest.mark.parametrize("name", ["gaussian", "mitchell", "lanczos"])
+@pytest.mark.parametrize("strata", [(1, 1), (4, 4)])
+def test18_aligned_texels_keep_the_kernel(variant_llvm_ad_rgb, name, strata):
+    """Texels 2.5 to 6 strata wide with their axes along the screen's: the
+    per-axis blurred kernel is exact for them (but for the tables), so a
+    smooth kernel's lookup keeps it until texels 4 to 7 strata wide
+    (filters._MAGNIFY_BLEND_ALIGNED) and must agree with the integrated
+    bilinear texture to 1.3e-2 at most and 2e-3 at the median (measured
+    1.0-1.1e-2 / 1.6-1.7e-3). Blended into the bilinear point from 2
+    strata on, as turned texels are, these lookups were 1.5-2.0e-2 /
+    2.2-3.2e-3 off."""
+    err = _oracle_errors(7, name, "repeat", 0, 0, n=48, strata=strata,
+                         aligned=((1 / 6.0, 1 / 2.5), (1 / 6.0, 1 / 2.5)))
+    assert np.max(err) <= 1.3e-2 and np.median(err) <= 2e-3, (np.max(err), np.median(err))
