@@ -67,32 +67,35 @@ _FILM_UNROLL = 4
 # 352 ms (gaussian film) and 57, 52, 49 ms (box) for the same RMSE to
 # +-0.0001, but tunnel's box film (0.0080, 0.0082, 0.0084).
 _FILM_BLEND = 0.25
-# Where the box kernel's level-0 lookup magnifies (the texel tent's std
-# along the screen axis it is shorter on, strata: texels 2.4 strata wide):
-# the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss points,
-# the box integral of a bilinear patch, exact within one texel cell, instead
-# of the per-axis closed form, whose first-order covariance misses large
-# texels seen sheared (the plane's near field at 64 spp, rows 144-192:
-# 4.4e-4 -> 15-22e-4 RMSE where the closed form took over from a point
-# bilinear). Measured (texture-only RMSE, box film, 16 / 32 / 64 spp),
-# against the closed form up to BLUR_MAX along the longer axis and one
-# bilinear point beyond: plane 0.00225 / 0.00237 / 0.00171 -> 0.00214 /
-# 0.00211 / 0.00166, zone plate 0.00069 / 0.00073 / 0.00077 -> 0.00064 /
-# 0.00052 / 0.00054, tunnel 0.00147 / 0.00153 / 0.00160 -> 0.00147 / 0.00153
-# / 0.00148, mirror 64 spp 0.00120 -> 0.00107; 1-8 spp unchanged to 1e-5.
-# At 2 on the plane 0.00214 / 0.00224 / 0.00179, at 0.5 4 spp 0.00290 ->
-# 0.00297.
-_BOX_MAGNIFY = 1.0
-# The same for texels seen sheared, from this blur on where the correlation
-# of the texel's screen-space reconstruction across the screen axes exceeds
-# the second value (0 for texels aligned with them, for which the closed
-# form is exact; the Gauss points are exact within a cell however it is
-# turned). Measured (texture-only RMSE, box film, 16 / 32 / 64 spp): tunnel
-# 0.00147 / 0.00153 / 0.00148 -> 0.00137 / 0.00137 / 0.00123 (its 16 -> 32
-# rise gone), the zone plate, the plane and the mirror unchanged to 1e-5, 1-8
-# spp unchanged everywhere; (0.3, 0.3) took the zone plate's 1 spp 0.00070
-# -> 0.00103, (0.5, 0.5) the tunnel's 32 spp to 0.00142.
-_BOX_MAGNIFY_SHEARED = (0.4, 0.5)
+# Where the box kernel's level-0 lookup magnifies: from this std of the
+# texel tent along the screen axis it is shorter on (strata), for texels
+# whose axes lie along the screen's (first value: texels 2.4 strata wide) and
+# for texels turned 45 degrees (second: 0.7 strata), linear in the turn
+# (sin 2 theta of the more turned texel axis) between. It then takes the
+# mean of the bilinear interpolant at the stratum's _BOX_GAUSS x _BOX_GAUSS
+# Gauss-Legendre points, instead of the per-axis closed form. The closed
+# form is exact for aligned texels of any size; for turned ones its
+# per-axis model (the texel's tent as its two screen-axis marginals, their
+# covariance to first order) is least exact where texels are about a stratum
+# wide. Measured on the zone plate's own lookups (4 spp, texture-only pixels,
+# RMSE against the 16x reference by texel width and turn): for texels
+# 0.7-2 strata wide turned by sin 2 theta > 0.75 the closed form 5e-4 to
+# 1.5e-3, 2 x 2 Gauss points 1.3e-3 to 2.0e-3 (a texel's kink in the
+# stratum), 5 x 5 points 1e-4 to 3e-4; for aligned texels the closed form
+# 2e-4 to 4e-4. Renders (texture-only RMSE, box film, 1 / 2 / 3 / 4 / 8 /
+# 16 / 32 / 64 spp), against 2 x 2 points from 2.4 strata on (1 stratum for
+# texels whose reconstruction is correlated across the screen axes above
+# 0.5): zone plate 0.00064 / 0.00056 / 0.00054 / 0.00058 / 0.00057 /
+# 0.00057 / 0.00043 / 0.00046 -> 0.00064 / 0.00056 / 0.00054 / 0.00047 /
+# 0.00037 / 0.00025 / 0.00019 / 0.00019 (both its rises gone), tunnel and
+# mirror at 4-64 spp 1-14% lower, the plane 1-4% lower. 4 x 4 points left
+# the zone plate's 32 -> 64 step rising (0.00021 -> 0.00022), 3 x 3 its
+# 3 -> 4 step; (0.7, 0.7) (aligned texels magnified early) took its 1 spp
+# to 0.00083. At 1024x768, 1 spp, against path + bitmap: plane 0.96x ->
+# 1.28x, zone plate 0.92x -> 1.25x, tunnel 1.61x -> 1.74x, mirror 1.38x ->
+# 1.60x.
+_BOX_MAGNIFY = (1.0, 0.3)
+_BOX_GAUSS = 5
 # Where a smooth film kernel's level-0 lookup goes over to bilinear: across
 # this range of the texel tent's std along the screen axis it is shorter on
 # (strata; texels 2 to 4 strata wide). The per-axis blurred kernel with its
@@ -913,9 +916,9 @@ class Lookups:
         texels are 2 to 4 strata wide along both screen axes (4 to 7,
         ``_MAGNIFY_BLEND_ALIGNED``, for texels whose axes lie along the
         screen's, the range sliding with their turn); the box's is
-        the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss
-        points from ``_BOX_MAGNIFY`` on (``_BOX_MAGNIFY_SHEARED`` for texels
-        seen sheared).
+        the mean of the bilinear interpolant at the stratum's 5 x 5
+        Gauss points from ``_BOX_MAGNIFY`` on (texels 2.4 strata wide if
+        aligned with the screen axes, 0.7 if turned 45 degrees).
         Returns (value, level, texels touched)."""
         _, max_ecc, max_minor, _, _ = params
         e = ellipse_axes(a, b)
@@ -957,20 +960,22 @@ class Lookups:
         # without a box's edge goes over to bilinear across _MAGNIFY_BLEND
         # (later, _MAGNIFY_BLEND_ALIGNED, for texels along the screen axes);
         # the box (integrated over the texel, not point-sampled) magnifies
-        # from _BOX_MAGNIFY on, sheared texels from _BOX_MAGNIFY_SHEARED
-        # (see there).
+        # from _BOX_MAGNIFY on, earlier the more the texels are turned (see
+        # there).
+        # How far the texel's axes are turned from the screen's: sin 2 theta
+        # of the more turned one (0 along the axes, 1 at 45 deg).
+        turn_u = 2.0 * dr.abs(m00 * m10) / dr.maximum(dr.fma(m00, m00, m10 * m10), 1e-30)
+        turn_v = 2.0 * dr.abs(m01 * m11) / dr.maximum(dr.fma(m01, m01, m11 * m11), 1e-30)
+        turn = dr.maximum(turn_u, turn_v)
+        # (NaN, from an infinite map, as 1: such a box lookup magnifies, as
+        # before the turn counted; left NaN its loop ran without end.)
+        turn = dr.select(turn < 1.0, turn, 1.0)
         if kernel.is_box:
-            sheared_from, correlation = _BOX_MAGNIFY_SHEARED
-            rho = dr.abs(dr.fma(m00, m10, m01 * m11)) * dr.rsqrt(dr.maximum(var_x * var_y, 1e-30))
+            aligned_from, turned_from = _BOX_MAGNIFY
             to_bilinear = 0.0
-            magnify_from = dr.select(rho > correlation, sheared_from, _BOX_MAGNIFY)
+            magnify_from = dr.fma(turned_from - aligned_from, turn, aligned_from)
         else:
             lo, hi = _MAGNIFY_BLEND
-            # How far the texel's axes are turned from the screen's: sin 2
-            # theta of the more turned one (0 along the axes, 1 at 45 deg).
-            turn_u = 2.0 * dr.abs(m00 * m10) / dr.maximum(dr.fma(m00, m00, m10 * m10), 1e-30)
-            turn_v = 2.0 * dr.abs(m01 * m11) / dr.maximum(dr.fma(m01, m01, m11 * m11), 1e-30)
-            turn = dr.minimum(dr.maximum(turn_u, turn_v), 1.0)
             lo_aligned, hi_aligned = _MAGNIFY_BLEND_ALIGNED
             lo = dr.fma(lo - lo_aligned, turn, lo_aligned)
             hi = dr.fma(hi - hi_aligned, turn, hi_aligned)
@@ -1005,30 +1010,42 @@ class Lookups:
         some = magnify | partly
         taps = 1
         if kernel.is_box:
-            # The stratum's 2 x 2 Gauss points (+-1 / (2 sqrt 3) strata per
-            # axis) in uv; an undefined map's lanes take the centre.
-            taps = 4
-            g = 0.5 / math.sqrt(3.0)
-            scale = mi.Vector2f(g / self.w0, g / self.h0)
-            da = dr.select(valid, ua * scale, mi.Vector2f(0.0))
-            db = dr.select(valid, ub * scale, mi.Vector2f(0.0))
+            # The stratum's Gauss-Legendre points (n x n, nodes x_i in
+            # [-1/2, 1/2] strata, weights w_i summing to 1 per axis) in uv.
+            n = _BOX_GAUSS
+            taps = n * n
+            nodes, weights = np.polynomial.legendre.leggauss(n)
+            nodes, weights = [float(x) for x in 0.5 * nodes], [float(w) for w in 0.5 * weights]
+            scale = mi.Vector2f(1.0 / self.w0, 1.0 / self.h0)
+            da, db = ua * scale, ub * scale
+
+            def node(i):
+                x, w = mi.Float(nodes[0]), mi.Float(weights[0])
+                for k in range(1, n):
+                    x = dr.select(i == k, nodes[k], x)
+                    w = dr.select(i == k, weights[k], w)
+                return x, w
 
             def magnified(uv, active):
-                # A loop of four, not four lookups in line: with gradients
-                # tracked the branch below is a select, and the loop leaves
-                # the lanes that do not magnify after no iteration (Cornell
-                # box of scripts/ad_bench.py, max_depth 2: backward 322 ->
-                # 297 ms, as without the Gauss points).
+                # A loop over the points, not n^2 lookups in line: with
+                # gradients tracked the branch below is a select, and the
+                # loop leaves the lanes that do not magnify after no
+                # iteration (Cornell box of scripts/ad_bench.py, max_depth 2,
+                # 2 x 2 points: backward 322 -> 297 ms, as without them).
                 def body(k, acc):
-                    ox = dr.select((k & 1) == 0, -1.0, 1.0)
-                    oy = dr.select(k < 2, -1.0, 1.0)
-                    point = mi.Point2f(dr.fma(ox, da, dr.fma(oy, db, uv)))
-                    return k + 1, acc + self.bilinear(point, active)
+                    i = k // n
+                    (x, wx), (y, wy) = node(i), node(k - i * n)
+                    point = mi.Point2f(dr.fma(x, da, dr.fma(y, db, uv)))
+                    return k + 1, dr.fma(self.bilinear(point, active), wx * wy, acc)
+                points = active & valid
                 _, acc = dr.while_loop(
-                    state=(mi.UInt32(0), self.zero()), cond=lambda k, acc: active & (k < 4),
+                    state=(mi.UInt32(0), self.zero()), cond=lambda k, acc: points & (k < taps),
                     body=body, labels=("k", "acc"), label="box_gauss_points",
                     max_iterations=_SUM_LOOP)
-                return acc * 0.25
+                # An undefined map: the bilinear lookup, exactly (the float32
+                # weights' sum is 1 only to rounding).
+                undefined = active & _not(valid)
+                return dr.select(valid, acc, self.bilinear(uv, undefined))
         else:
             magnified = self.bilinear
         value = self.branch(some, lambda uv, v, w: blend(v, magnified(uv, some), w),

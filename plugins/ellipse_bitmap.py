@@ -255,11 +255,13 @@ def _define_class():
         (there the bilinear interpolant is the closer to the kernel's
         integral, 1e-3 against 2e-2 at the median for texels 4-10 strata
         wide, turned), 4 to 7 strata for texels whose axes lie along the
-        screen's (for which the per-axis kernel is exact); the box's is,
-        from texels 2.4 strata wide, the mean of the bilinear interpolant
-        at the stratum's 2 x 2 Gauss points (the box integral of a bilinear
-        patch; 1.4e-4 at the median on the oracle,
-        where the per-axis weights were 2.3e-2 off). A texel longer than
+        screen's (for which the per-axis kernel is exact); the box's is
+        the mean of the bilinear interpolant at the stratum's 5 x 5 Gauss
+        points (the box integral of a bilinear patch: 1.4e-5 at the median
+        on the oracle for texels 2.4-10 strata wide, where the per-axis
+        weights were 2.3e-2 off), from texels 2.4 strata wide if their axes
+        lie along the screen's (the closed form is exact for those) and from
+        0.7 strata if turned 45 degrees, linear in the turn. A texel longer than
         the kernel's tables along one screen axis only (non-square strata)
         is not magnified: a smooth kernel reads that axis stretched to its
         widest row, the box's closed form takes any length. A Jacobian with

@@ -349,13 +349,14 @@ def test13_blur_rows_resolve_texels_as_wide_as_strata(variant_llvm_ad_rgb, name)
 
 def test14_box_magnifies_with_the_strata_gauss_points(variant_llvm_ad_rgb):
     """Box film, texels 2.4 to 10 strata wide, random rotations: the lookup
-    is the mean of the bilinear interpolant at the stratum's 2 x 2 Gauss
-    points (filters._BOX_MAGNIFY), within 1e-3 of the box integral at the
-    median and 1.5e-2 at most (measured 1.4e-4 and 7.7e-3). The per-axis
-    closed form it replaced there was 2.3e-2 / 2.8e-1 off, one bilinear
-    point at the stratum's centre 2.4e-3 / 4.3e-2."""
+    is the mean of the bilinear interpolant at the stratum's 5 x 5 Gauss
+    points (filters._BOX_GAUSS), within 1e-4 of the box integral at the
+    median and 2e-3 at most (measured 1.4e-5 and 7.8e-4). With 2 x 2 points
+    it was 1.4e-4 / 7.7e-3 off (a texel's kink inside the stratum), with the
+    per-axis closed form 2.3e-2 / 2.8e-1, with one bilinear point at the
+    stratum's centre 2.4e-3 / 4.3e-2."""
     err = _oracle_errors(3, "box", "repeat", 0.1, 0.41, n=48)
-    assert np.median(err) <= 1e-3 and np.max(err) <= 1.5e-2, (np.median(err), np.max(err))
+    assert np.median(err) <= 1e-4 and np.max(err) <= 2e-3, (np.median(err), np.max(err))
 
 
 @pytest.mark.parametrize("name", ["box", "gaussian", "lanczos"])
@@ -397,16 +398,29 @@ def test16_splatted_kernel_keeps_the_films_variance(variant_scalar_rgb, name, n)
     assert abs(diff) <= 1e-3, diff
 
 
-def test17_box_magnifies_sheared_texels_earlier(variant_llvm_ad_rgb):
+def test17_box_magnifies_turned_texels_earlier(variant_llvm_ad_rgb):
     """Box film, texels 1 to 2.4 strata wide, random rotations and shears:
-    where the texel's screen-space reconstruction is correlated across the
-    screen axes (filters._BOX_MAGNIFY_SHEARED) the lookup takes the
-    stratum's Gauss points from 1 stratum on, and its worst error against
-    the box integral is 4.5e-2 at most (measured 3.3e-2; the per-axis
-    closed form alone, aligned or not, 6.3e-2), 7e-3 at the median
-    (5.3e-3; 6.1e-3)."""
+    the more a texel's axes are turned from the screen's, the earlier the
+    lookup takes the stratum's Gauss points (filters._BOX_MAGNIFY: from 0.7
+    strata at 45 degrees), and it must agree with the box integral to 1.5e-3
+    at the median and 3.5e-2 at most (measured 3.8e-4 / 2.1e-2). With the
+    per-axis closed form up to 2.4 strata, turned or not, it was 6.1e-3 /
+    6.3e-2 off; with 2 x 2 Gauss points 3.4e-3 / 2.1e-2."""
     err = _oracle_errors(21, "box", "repeat", 0.41, 1.0, n=64)
-    assert np.max(err) <= 4.5e-2 and np.median(err) <= 7e-3, (np.max(err), np.median(err))
+    assert np.max(err) <= 3.5e-2 and np.median(err) <= 1.5e-3, (np.max(err), np.median(err))
+
+
+def test19_box_aligned_texels_keep_the_closed_form(variant_llvm_ad_rgb):
+    """Box film, texels 0.7 to 2.4 strata wide with their axes along the
+    screen's: the per-axis closed form is exact for them, so the lookup
+    keeps it (filters._BOX_MAGNIFY: aligned texels magnify from 2.4 strata
+    on) and must agree with the box integral to 5e-4 at most (measured
+    5.1e-5). Magnified from 0.7 strata on, as turned texels are, these
+    lookups were 1.0e-3 / 4.6e-3 off (median / max): Gauss points miss the
+    kink of a texel in the stratum."""
+    err = _oracle_errors(9, "box", "repeat", 0, 0, n=48,
+                         aligned=((1 / 2.4, 1 / 0.7), (1 / 2.4, 1 / 0.7)))
+    assert np.max(err) <= 5e-4, (np.max(err), np.median(err))
 
 
 @pytest.mark.parametrize("name", ["gaussian", "mitchell", "lanczos"])
