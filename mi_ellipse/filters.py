@@ -90,10 +90,16 @@ _FILM_BLEND = 0.25
 # 0.00037 / 0.00025 / 0.00019 / 0.00019 (both its rises gone), tunnel and
 # mirror at 4-64 spp 1-14% lower, the plane 1-4% lower. 4 x 4 points left
 # the zone plate's 32 -> 64 step rising (0.00021 -> 0.00022), 3 x 3 its
-# 3 -> 4 step; (0.7, 0.7) (aligned texels magnified early) took its 1 spp
-# to 0.00083. At 1024x768, 1 spp, against path + bitmap: plane 0.96x ->
-# 1.28x, zone plate 0.92x -> 1.25x, tunnel 1.61x -> 1.74x, mirror 1.38x ->
-# 1.60x.
+# 3 -> 4 step, 5 x 5 only below texels 2.4 strata wide (2 x 2 above) its
+# 16 spp at 0.00034; (0.7, 0.7) (aligned texels magnified early) took its
+# 1 spp to 0.00083. The points' bilinear weights are summed per texel of a
+# 4 x 4 block and the block read once (16 texel reads, not 100): at
+# 1024x768, 1 spp, box film, against path + bitmap, interleaved in one
+# process, a bilinear lookup per point had taken the plane to 1.51x and the
+# mirror to 1.64x (1.11x and 1.45x before), the block 1.32x and 1.74x (the
+# same run's 2 x 2 points: 1.23x, 1.61x); and in scripts/ad_bench.py the
+# Cornell box's backward (no lane magnifies; the block's loops exit at once)
+# 1.73x prb's, not 2.31x as with the block's reads outside a loop.
 _BOX_MAGNIFY = (1.0, 0.3)
 _BOX_GAUSS = 5
 # Where a smooth film kernel's level-0 lookup goes over to bilinear: across
@@ -1008,23 +1014,87 @@ class Lookups:
 
         value, count = self.branch(run, levels, no_levels, (uv, l0, t))
         some = magnify | partly
-        taps = 1
+        touched = 4   # texels a magnified lookup reads
         if kernel.is_box:
-            # The stratum's Gauss-Legendre points (n x n, nodes x_i in
-            # [-1/2, 1/2] strata, weights w_i summing to 1 per axis) in uv.
+            # The stratum's n x n Gauss-Legendre points: nodes x_i in
+            # [-1/2, 1/2] strata, weights w_i summing to 1 per axis.
             n = _BOX_GAUSS
             taps = n * n
-            nodes, weights = np.polynomial.legendre.leggauss(n)
-            nodes, weights = [float(x) for x in 0.5 * nodes], [float(w) for w in 0.5 * weights]
+            xs, ws = np.polynomial.legendre.leggauss(n)
+            xs, ws = [float(v) for v in 0.5 * xs], [float(v) for v in 0.5 * ws]
             scale = mi.Vector2f(1.0 / self.w0, 1.0 / self.h0)
-            da, db = ua * scale, ub * scale
+            da = dr.select(valid, ua * scale, mi.Vector2f(0.0))
+            db = dr.select(valid, ub * scale, mi.Vector2f(0.0))
+            if _is_jit():
+                xs_buf, ws_buf = mi.Float(xs), mi.Float(ws)
 
-            def node(i):
-                x, w = mi.Float(nodes[0]), mi.Float(weights[0])
-                for k in range(1, n):
-                    x = dr.select(i == k, nodes[k], x)
-                    w = dr.select(i == k, weights[k], w)
-                return x, w
+                def node(i):
+                    return dr.gather(mi.Float, xs_buf, i), dr.gather(mi.Float, ws_buf, i)
+            else:
+                def node(i):
+                    return xs[int(i)], ws[int(i)]
+
+            # The points' reach from the centre in level-0 texels, per axis:
+            # within 1 the bilinear texels of every point lie in one 4 x 4
+            # block (texels about a stratum wide or more, not strongly
+            # sheared).
+            reach_x = xs[-1] * (dr.abs(ua.x) + dr.abs(ub.x))
+            reach_y = xs[-1] * (dr.abs(ua.y) + dr.abs(ub.y))
+            in_block = valid & (reach_x <= 0.999) & (reach_y <= 0.999)
+            touched = dr.select(in_block, 16, 4 * taps)
+
+            def block(uv, active):
+                # The 16 texels' weights (each point's bilinear weights times
+                # its own, summed over the points), then the texels row by
+                # row: 16 texel reads a lookup, not 4 per point. Both are
+                # loops, which lanes that do not magnify leave at once, also
+                # where gradients make the branches selects.
+                if self.wrap_mode == "clamp":
+                    cx = dr.clip(dr.fma(uv.x, float(self.w0), -0.5), -_FAR_TEXELS, _FAR_TEXELS)
+                    cy = dr.clip(dr.fma(uv.y, float(self.h0), -0.5), -_FAR_TEXELS, _FAR_TEXELS)
+                else:
+                    u = self.periods_off(uv)
+                    cx, cy = dr.fma(u.x, float(self.w0), -0.5), dr.fma(u.y, float(self.h0), -0.5)
+                ox, oy = dr.floor(cx - reach_x), dr.floor(cy - reach_y)
+                rx, ry = cx - ox, cy - oy   # the centre within the block
+
+                def weigh(k, *weights):
+                    i = k // n
+                    (x, wx), (y, wy) = node(i), node(k - i * n)
+                    px = dr.fma(x, ua.x, dr.fma(y, ub.x, rx))
+                    py = dr.fma(x, ua.y, dr.fma(y, ub.y, ry))
+                    w = wx * wy
+                    tx = [dr.maximum(1.0 - dr.abs(px - float(c)), 0.0) * w for c in range(4)]
+                    ty = [dr.maximum(1.0 - dr.abs(py - float(r)), 0.0) for r in range(4)]
+                    return (k + 1,) + tuple(dr.fma(tx[c], ty[r], weights[4 * r + c])
+                                            for r in range(4) for c in range(4))
+                weights = dr.while_loop(
+                    state=(mi.UInt32(0),) + tuple(mi.Float(0.0) for _ in range(16)),
+                    cond=lambda k, *weights: active & (k < taps),
+                    body=weigh, labels=("k",) + tuple(f"w{i}" for i in range(16)),
+                    label="box_gauss_weights", max_iterations=_SUM_LOOP)[1:]
+                table = self.level_table(0)
+
+                def row(r, ref, acc):
+                    # Rows 1, 0, 2, 3: row 1's second texel is the one the
+                    # sum is taken against (differences to it: a constant
+                    # texture comes out exactly).
+                    line = dr.select(r == 0, 1, dr.select(r == 1, 0, r))
+                    texels = [self.fetch(ox + float(c), oy + mi.Float(line), table, active)
+                              for c in range(4)]
+                    ref = dr.select(r == 0, texels[1], ref)
+                    for c in range(4):
+                        w = weights[c]
+                        for other in range(1, 4):
+                            w = dr.select(line == other, weights[4 * other + c], w)
+                        acc = dr.fma(texels[c] - ref, w, acc)
+                    return r + 1, ref, acc
+                _, ref, acc = dr.while_loop(
+                    state=(mi.UInt32(0), self.zero(), self.zero()),
+                    cond=lambda r, ref, acc: active & (r < 4),
+                    body=row, labels=("r", "ref", "acc"), label="box_gauss_texels",
+                    max_iterations=_SUM_LOOP)
+                return ref + acc
 
             def magnified(uv, active):
                 # A loop over the points, not n^2 lookups in line: with
@@ -1032,20 +1102,24 @@ class Lookups:
                 # loop leaves the lanes that do not magnify after no
                 # iteration (Cornell box of scripts/ad_bench.py, max_depth 2,
                 # 2 x 2 points: backward 322 -> 297 ms, as without them).
+                # Here only for footprints too long for the block (strongly
+                # sheared maps; a bilinear lookup per point) and undefined
+                # maps (one point, the centre: the bilinear lookup, exactly).
                 def body(k, acc):
                     i = k // n
                     (x, wx), (y, wy) = node(i), node(k - i * n)
                     point = mi.Point2f(dr.fma(x, da, dr.fma(y, db, uv)))
-                    return k + 1, dr.fma(self.bilinear(point, active), wx * wy, acc)
-                points = active & valid
+                    w = dr.select(valid, wx * wy, 1.0)
+                    return k + 1, dr.fma(self.bilinear(point, active), w, acc)
+                blocked = active & in_block
+                value = self.branch(blocked, block, lambda uv, active: self.zero(), (uv, blocked))
+                points = active & _not(in_block)
+                count = dr.select(valid, taps, 1)
                 _, acc = dr.while_loop(
-                    state=(mi.UInt32(0), self.zero()), cond=lambda k, acc: points & (k < taps),
+                    state=(mi.UInt32(0), self.zero()), cond=lambda k, acc: points & (k < count),
                     body=body, labels=("k", "acc"), label="box_gauss_points",
                     max_iterations=_SUM_LOOP)
-                # An undefined map: the bilinear lookup, exactly (the float32
-                # weights' sum is 1 only to rounding).
-                undefined = active & _not(valid)
-                return dr.select(valid, acc, self.bilinear(uv, undefined))
+                return dr.select(in_block, value, acc)
         else:
             magnified = self.bilinear
         value = self.branch(some, lambda uv, v, w: blend(v, magnified(uv, some), w),
@@ -1053,5 +1127,5 @@ class Lookups:
                             (uv, value, dr.select(magnify, 1.0, to_bilinear)))
         value = dr.select(at_top, self.coarsest(at_top), value)
         level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
-        count = dr.select(run, count + dr.select(partly, 4, 0), dr.select(magnify, 4 * taps, 1))
+        count = dr.select(run, count + dr.select(partly, 4, 0), dr.select(magnify, touched, 1))
         return value, level, count

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from mi_ellipse import film_kernel as fk
+from mi_ellipse import filters
 from lookup_utils import evaluate, footprint_info, surface_interactions
 from oracles import wrap_index
 
@@ -351,7 +352,7 @@ def test14_box_magnifies_with_the_strata_gauss_points(variant_llvm_ad_rgb):
     """Box film, texels 2.4 to 10 strata wide, random rotations: the lookup
     is the mean of the bilinear interpolant at the stratum's 5 x 5 Gauss
     points (filters._BOX_GAUSS), within 1e-4 of the box integral at the
-    median and 2e-3 at most (measured 1.4e-5 and 7.8e-4). With 2 x 2 points
+    median and 2e-3 at most (measured 1.3e-5 and 7.8e-4). With 2 x 2 points
     it was 1.4e-4 / 7.7e-3 off (a texel's kink inside the stratum), with the
     per-axis closed form 2.3e-2 / 2.8e-1, with one bilinear point at the
     stratum's centre 2.4e-3 / 4.3e-2."""
@@ -421,6 +422,42 @@ def test19_box_aligned_texels_keep_the_closed_form(variant_llvm_ad_rgb):
     err = _oracle_errors(9, "box", "repeat", 0, 0, n=48,
                          aligned=((1 / 2.4, 1 / 0.7), (1 / 2.4, 1 / 0.7)))
     assert np.max(err) <= 5e-4, (np.max(err), np.median(err))
+
+
+def test20_box_magnifies_long_footprints_point_by_point(variant_llvm_ad_rgb):
+    """Box film, magnified lookups (texels at least 0.7 to 2.4 strata wide
+    along both screen axes, by their turn) whose stratum reaches more than 1
+    texel from its centre along a texel axis, eccentricity up to 8: their
+    Gauss points do not fit the 4 x 4 texel block the other magnified
+    lookups sum over, and each point is a bilinear lookup of its own. Within
+    3e-3 of the box integral at the median and 1e-2 at most (measured
+    1.3e-3 / 4.4e-3); 2 x 2 points were 1.6e-2 / 9.5e-2 off, the centre
+    alone 1.3e-1 / 3.0e-1."""
+    rng = np.random.default_rng(31)
+    far = 0.5 * np.polynomial.legendre.leggauss(filters._BOX_GAUSS)[0].max()
+    turned_from, aligned_from = filters._BOX_MAGNIFY[1], filters._BOX_MAGNIFY[0]
+    jacs = []
+    while len(jacs) < 48:
+        m = rng.normal(0, 1, (2, 2)) * np.exp(rng.uniform(np.log(0.3), np.log(3.0)))
+        s = np.linalg.svd(m, compute_uv=False)
+        if s[0] / s[1] > 8.0:
+            continue
+        inv = np.linalg.inv(m)   # strata per texel
+        blur = math.sqrt(min((inv[0] ** 2).sum(), (inv[1] ** 2).sum()) / 6.0)
+        turn = min(1.0, max(2 * abs(inv[0, j] * inv[1, j]) / (inv[0, j] ** 2 + inv[1, j] ** 2)
+                            for j in range(2)))
+        magnifies = aligned_from + (turned_from - aligned_from) * turn < blur <= fk.BLUR_MAX
+        if magnifies and far * np.abs(m).sum(1).max() > 1.0:
+            jacs.append([m[0, 0] / W, m[1, 0] / H, m[0, 1] / W, m[1, 1] / H])
+    jac = np.array(jacs, np.float32)
+    data = rng.random((H, W, 3)).astype(np.float32)
+    tex = _texture(data)
+    kernel = fk.film_kernel(_rfilter("box"))
+    tex.set_film_kernel(kernel)
+    uv = rng.uniform(0, 1, (len(jac), 2)).astype(np.float32)
+    want = np.array([oracle(data, uv[i], jac[i], kernel, "repeat") for i in range(len(jac))])
+    err = np.abs(evaluate(tex, uv, jac) - want).max(1)
+    assert np.median(err) <= 3e-3 and np.max(err) <= 1e-2, (np.median(err), np.max(err))
 
 
 @pytest.mark.parametrize("name", ["gaussian", "mitchell", "lanczos"])
