@@ -1074,25 +1074,25 @@ class Lookups:
                     body=weigh, labels=("k",) + tuple(f"w{i}" for i in range(16)),
                     label="box_gauss_weights", max_iterations=_SUM_LOOP)[1:]
                 table = self.level_table(0)
+                # As differences to one texel (a constant texture comes out
+                # exactly), detached: the loop's differentiable state then
+                # only has terms added to it (_SUM_LOOP), and the weights
+                # sum to 1, so d value / d texel is the texel's weight.
+                ref = dr.detach(self.fetch(ox + 1.0, oy + 1.0, table, active))
 
-                def row(r, ref, acc):
-                    # Rows 1, 0, 2, 3: row 1's second texel is the one the
-                    # sum is taken against (differences to it: a constant
-                    # texture comes out exactly).
-                    line = dr.select(r == 0, 1, dr.select(r == 1, 0, r))
-                    texels = [self.fetch(ox + float(c), oy + mi.Float(line), table, active)
-                              for c in range(4)]
-                    ref = dr.select(r == 0, texels[1], ref)
+                def row(r, acc):
+                    line = oy + mi.Float(r)
                     for c in range(4):
                         w = weights[c]
                         for other in range(1, 4):
-                            w = dr.select(line == other, weights[4 * other + c], w)
-                        acc = dr.fma(texels[c] - ref, w, acc)
-                    return r + 1, ref, acc
-                _, ref, acc = dr.while_loop(
-                    state=(mi.UInt32(0), self.zero(), self.zero()),
-                    cond=lambda r, ref, acc: active & (r < 4),
-                    body=row, labels=("r", "ref", "acc"), label="box_gauss_texels",
+                            w = dr.select(r == other, weights[4 * other + c], w)
+                        texel = self.fetch(ox + float(c), line, table, active)
+                        acc = dr.fma(texel - ref, w, acc)
+                    return r + 1, acc
+                _, acc = dr.while_loop(
+                    state=(mi.UInt32(0), self.zero()),
+                    cond=lambda r, acc: active & (r < 4),
+                    body=row, labels=("r", "acc"), label="box_gauss_texels",
                     max_iterations=_SUM_LOOP)
                 return ref + acc
 
