@@ -309,6 +309,17 @@ class Lookups:
             return dr.clip(uv, -_UV_REDUCE, _UV_REDUCE)
         return dr.select(dr.abs(uv) > _UV_REDUCE, self.periods_off(uv), uv)
 
+    def texel_position(self, uv, width, height):
+        """``uv`` in continuous texel coordinates of a ``width`` x ``height``
+        level (centres at integers), less whole periods (repeat, mirror) or
+        clipped far out (clamp): finite and exact for any finite uv, so that
+        loops over the texels around it stay bounded."""
+        if self.wrap_mode == "clamp":
+            return (dr.clip(dr.fma(uv.x, width, -0.5), -_FAR_TEXELS, _FAR_TEXELS),
+                    dr.clip(dr.fma(uv.y, height, -0.5), -_FAR_TEXELS, _FAR_TEXELS))
+        u = self.periods_off(uv)
+        return dr.fma(u.x, width, -0.5), dr.fma(u.y, height, -0.5)
+
     # ------------------------------------------------- bitmap-exact filters
     def nearest(self, uv, active, level=0):
         table = self.level_table(level)
@@ -497,13 +508,7 @@ class Lookups:
         # Centre in level texels, whole periods off (repeat, mirror) or at
         # most _FAR_TEXELS out (clamp): from 2^24 on x + 1 == x in float32,
         # and the row loop never ended (uv = 1e6 on a 53-wide texture).
-        if self.wrap_mode == "clamp":
-            cx = dr.clip(dr.fma(uv.x, width, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
-            cy = dr.clip(dr.fma(uv.y, height, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
-        else:
-            u = self.periods_off(uv)
-            cx = dr.fma(u.x, width, -0.5)
-            cy = dr.fma(u.y, height, -0.5)
+        cx, cy = self.texel_position(uv, width, height)
         # Spans run along the ellipse's longer extent: a thin ellipse near
         # the horizon is ~3 texels wide and ~20 long, and per-span work (the
         # span ends, the line's wrap) and the unrolled tail are paid per
@@ -816,13 +821,7 @@ class Lookups:
             return dr.maximum(dr.fma(cut, b, a), dr.fma(cut, a, b))
         ex = extent(dr.abs(f00) * rx, dr.abs(f01) * ry)
         ey = extent(dr.abs(f10) * rx, dr.abs(f11) * ry)
-        if self.wrap_mode == "clamp":
-            cx = dr.clip(dr.fma(uv.x, width, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
-            cy = dr.clip(dr.fma(uv.y, height, -0.5), -_FAR_TEXELS, _FAR_TEXELS)
-        else:
-            u = self.periods_off(uv)
-            cx = dr.fma(u.x, width, -0.5)
-            cy = dr.fma(u.y, height, -0.5)
+        cx, cy = self.texel_position(uv, width, height)
         # (s, t): span and line axes, spans along the longer extent.
         along_y = ey > ex
         cs, ct = dr.select(along_y, cy, cx), dr.select(along_y, cx, cy)
@@ -1034,6 +1033,12 @@ class Lookups:
                 def node(i):
                     return xs[int(i)], ws[int(i)]
 
+            def point(k):
+                # Point k of the n x n grid: its nodes (x, y) and weight.
+                i = k // n
+                (x, wx), (y, wy) = node(i), node(k - i * n)
+                return x, y, wx * wy
+
             # The points' reach from the centre in level-0 texels, per axis:
             # within 1 the bilinear texels of every point lie in one 4 x 4
             # block (texels about a stratum wide or more, not strongly
@@ -1049,21 +1054,14 @@ class Lookups:
                 # row: 16 texel reads a lookup, not 4 per point. Both are
                 # loops, which lanes that do not magnify leave at once, also
                 # where gradients make the branches selects.
-                if self.wrap_mode == "clamp":
-                    cx = dr.clip(dr.fma(uv.x, float(self.w0), -0.5), -_FAR_TEXELS, _FAR_TEXELS)
-                    cy = dr.clip(dr.fma(uv.y, float(self.h0), -0.5), -_FAR_TEXELS, _FAR_TEXELS)
-                else:
-                    u = self.periods_off(uv)
-                    cx, cy = dr.fma(u.x, float(self.w0), -0.5), dr.fma(u.y, float(self.h0), -0.5)
+                cx, cy = self.texel_position(uv, float(self.w0), float(self.h0))
                 ox, oy = dr.floor(cx - reach_x), dr.floor(cy - reach_y)
                 rx, ry = cx - ox, cy - oy   # the centre within the block
 
                 def weigh(k, *weights):
-                    i = k // n
-                    (x, wx), (y, wy) = node(i), node(k - i * n)
+                    x, y, w = point(k)
                     px = dr.fma(x, ua.x, dr.fma(y, ub.x, rx))
                     py = dr.fma(x, ua.y, dr.fma(y, ub.y, ry))
-                    w = wx * wy
                     tx = [dr.maximum(1.0 - dr.abs(px - float(c)), 0.0) * w for c in range(4)]
                     ty = [dr.maximum(1.0 - dr.abs(py - float(r)), 0.0) for r in range(4)]
                     return (k + 1,) + tuple(dr.fma(tx[c], ty[r], weights[4 * r + c])
@@ -1106,17 +1104,16 @@ class Lookups:
                 # sheared maps; a bilinear lookup per point) and undefined
                 # maps (one point, the centre: the bilinear lookup, exactly).
                 def body(k, acc):
-                    i = k // n
-                    (x, wx), (y, wy) = node(i), node(k - i * n)
-                    point = mi.Point2f(dr.fma(x, da, dr.fma(y, db, uv)))
-                    w = dr.select(valid, wx * wy, 1.0)
-                    return k + 1, dr.fma(self.bilinear(point, active), w, acc)
+                    x, y, w = point(k)
+                    at = mi.Point2f(dr.fma(x, da, dr.fma(y, db, uv)))
+                    w = dr.select(valid, w, 1.0)
+                    return k + 1, dr.fma(self.bilinear(at, active), w, acc)
                 blocked = active & in_block
                 value = self.branch(blocked, block, lambda uv, active: self.zero(), (uv, blocked))
                 points = active & _not(in_block)
-                count = dr.select(valid, taps, 1)
+                points_n = dr.select(valid, taps, 1)
                 _, acc = dr.while_loop(
-                    state=(mi.UInt32(0), self.zero()), cond=lambda k, acc: points & (k < count),
+                    state=(mi.UInt32(0), self.zero()), cond=lambda k, acc: points & (k < points_n),
                     body=body, labels=("k", "acc"), label="box_gauss_points",
                     max_iterations=_SUM_LOOP)
                 return dr.select(in_block, value, acc)

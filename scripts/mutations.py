@@ -219,7 +219,7 @@ MUTATIONS = [
              "px = dr.fma(x, ua.x, dr.fma(y, ub.x, rx))", "px = rx",
              FILM_TESTS, "the box's magnified lookup at the stratum's centre along x, not its Gauss points"),
     Mutation("box_sheared_points_centre_only", "mi_ellipse/filters.py",
-             "point = mi.Point2f(dr.fma(x, da, dr.fma(y, db, uv)))", "point = mi.Point2f(uv)",
+             "at = mi.Point2f(dr.fma(x, da, dr.fma(y, db, uv)))", "at = mi.Point2f(uv)",
              FILM_TESTS, "a magnified box lookup too long for the texel block one bilinear point"),
     Mutation("box_gauss_points_2x2", "mi_ellipse/filters.py",
              "_BOX_GAUSS = 5", "_BOX_GAUSS = 2",

@@ -435,7 +435,7 @@ def test20_box_magnifies_long_footprints_point_by_point(variant_llvm_ad_rgb):
     alone 1.3e-1 / 3.0e-1."""
     rng = np.random.default_rng(31)
     far = 0.5 * np.polynomial.legendre.leggauss(filters._BOX_GAUSS)[0].max()
-    turned_from, aligned_from = filters._BOX_MAGNIFY[1], filters._BOX_MAGNIFY[0]
+    aligned_from, turned_from = filters._BOX_MAGNIFY
     jacs = []
     while len(jacs) < 48:
         m = rng.normal(0, 1, (2, 2)) * np.exp(rng.uniform(np.log(0.3), np.log(3.0)))
