@@ -329,6 +329,7 @@ def _define_class():
             self.needs_footprint = self.filter_type in FOOTPRINT_FILTERS
             self.kernel = choice(props, "kernel", "film", KERNELS, name)
             self.film_kernel = None   # set by the integrator for a render (kernel=film)
+            self._lookup_cache = None  # the last lookup traced (see _lookup)
             texels, self.source = load_texels(props, name)
             # A mip-mapped EXR's own levels (mi_ellipse.mipmap_exr), else None.
             levels = texture_levels(self.source.path, texels, name,
@@ -414,10 +415,33 @@ def _define_class():
             self._build(levels[0], levels)
 
         # ---------------------------------------------------------- lookups
-        def _lookup(self, si, active, decode, zero, count_texels=False):
+        def _lookup(self, si, active, decode, zero, count_texels=False, kind="rgb"):
             """Filtered value of ``decode(texel)`` at ``si``.
 
-            Returns (value, ellipse or None, level, texels touched)."""
+            Returns (value, ellipse or None, level, texels touched).
+
+            In JIT variants a lookup is traced for all lanes of the
+            surrounding call (``active`` is not applied: Dr.Jit masks a
+            callable's loops and gathers by the lanes it is called for), and
+            a second lookup at the same ``si`` in the same basic block reuses
+            the first one's variables: a BSDF's ``eval_pdf_sample`` (``sample``
+            and ``eval_pdf``, with different masks) then traces the filter
+            once, not twice, and runs it once. The block is Dr.Jit's scope
+            id, which every symbolic loop, conditional or call advances, so
+            a variable is never reused outside the block that made it."""
+            if not dr.is_jit_v(mi.Float):
+                return self._lookup_traced(si, active, decode, zero, count_texels)
+            backend = dr.backend_v(mi.Float)
+            key = (kind, count_texels, tuple(dr.detail.collect_indices(si)))
+            cached = self._lookup_cache
+            if cached is not None and cached[0] == key and cached[1] == dr.detail.scope(backend):
+                return cached[3]
+            result = self._lookup_traced(si, mi.Bool(True), decode, zero, count_texels)
+            # (si is kept: its variables stay alive, so their indices are not reused.)
+            self._lookup_cache = (key, dr.detail.scope(backend), si, result)
+            return result
+
+        def _lookup_traced(self, si, active, decode, zero, count_texels=False):
             lk = copy.copy(self.lookups)
             lk.decode, lk.zero, lk.count_texels = decode, zero, count_texels
             uv0, duv_dx, duv_dy = self.parametrisation(si)
@@ -483,7 +507,7 @@ def _define_class():
                 wav = si.wavelengths
                 decode = lambda t: mi.srgb_model_eval(mi.Vector3f(t.x, t.y, t.z), wav)
                 zero = lambda: dr.zeros(mi.UnpolarizedSpectrum)
-                value = self._lookup(si, active, decode, zero)[0]
+                value = self._lookup(si, active, decode, zero, kind="spectral")[0]
                 return value
             value = self._lookup(si, active, *self._decode_rgb())[0]
             if self.channels == 1:

@@ -866,8 +866,15 @@ def _define_class():
             else:
                 scale = float(sampler.sample_count()) ** -self.spp_exponent if differentials else 1.0
                 fp_scale = (scale, scale)
-            return self._sample_loop(scene, sampler, ray, active, differentials, diff_scale,
-                                     fp_scale, mode, δL, state_in)
+            # Dr.Jit records a loop body a second time to drop a loop variable
+            # the body leaves unchanged (with OptimizeLoops, also one of the
+            # loop's own width: the sampler's PCG32 increment is one), and
+            # every texture lookup of the body is traced again with it. Off,
+            # the increment stays loop state (one register): each texture is
+            # traced once per render, not twice.
+            with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
+                return self._sample_loop(scene, sampler, ray, active, differentials,
+                                         diff_scale, fp_scale, mode, δL, state_in)
 
         def _propagate(self, mode, δL, Lo):
             """Path replay: push the adjoint radiance ``δL`` into the scene
@@ -1081,6 +1088,12 @@ def _define_class():
                         if dr.hint(adjoint, mode="scalar"):
                             ray_prev, pi_prev = mi.Ray3f(ray), pi   # for the next vertex
                         ray = si.spawn_ray(wo_world)
+                        # The ray's time (one value for all lanes) would be
+                        # a loop variable the body leaves unchanged, which
+                        # Dr.Jit drops by recording the body again (see
+                        # _sample). A select makes it a new variable; the
+                        # lanes it zeroes stop here.
+                        ray.time = dr.select(active_next, ray.time, 0.0)
 
                         # ----------- Differentials through specular vertices -----------
                         if dr.hint(diff, mode="scalar"):
