@@ -29,7 +29,6 @@ from typing import Optional
 
 import numpy as np
 
-from .images import linear_to_srgb
 from .registry import choice
 
 FORMATS = ("auto", "variant", "float16", "uint8")
@@ -45,12 +44,15 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
 
 class TexelSource(str):
     """A short description of where texels came from (a ``str``), with the
-    resolved ``path`` of a file (None otherwise) and the validated
-    ``format``: what a mip-mapped EXR reader needs next, resolved once."""
+    resolved ``path`` of a file (None otherwise), the validated ``format``
+    (what a mip-mapped EXR reader needs next, resolved once) and ``stored``,
+    the storage Mitsuba's ``bitmap`` resolves it to for these texels
+    (``uint8``, ``float16`` or ``variant``; see :func:`stored_format`)."""
 
-    def __new__(cls, desc: str, path: Optional[str] = None, fmt: str = "auto"):
+    def __new__(cls, desc: str, path: Optional[str] = None, fmt: str = "auto",
+                stored: str = "variant"):
         obj = str.__new__(cls, desc)
-        obj.path, obj.format = path, fmt
+        obj.path, obj.format, obj.stored = path, fmt, stored
         return obj
 
 
@@ -60,11 +62,25 @@ def load_texels(props, name: str = "ellipse_bitmap"):
     Returns ``(texels, source)``: a float32 array of shape (H, W, C), C in
     {1, 3}, in linear space unless ``raw``, and a :class:`TexelSource`.
     Raises ``ValueError`` naming the parameter on bad input.
+
+    ``format`` is resolved as Mitsuba 3.9.1's ``bitmap`` resolves it, and
+    the texels are the values ``bitmap`` stores, decoded to float32 (see
+    :func:`_decode_bitmap`); a ``data`` tensor is kept as it is whatever
+    ``format`` says, as ``bitmap`` keeps it.
     """
     import mitsuba as mi
 
     raw = bool(props.get("raw", False))
-    fmt = choice(props, "format", "auto", FORMATS, name)
+    if "format" in props and str(props["format"]) == "fp16":
+        fmt = "float16"  # bitmap's older spelling, still accepted there
+    else:
+        fmt = choice(props, "format", "auto", FORMATS, name)
+    if fmt == "uint8" and mi.is_spectral:
+        # bitmap's check and wording (before any source is read).
+        raise ValueError(
+            f'{name}: format="uint8" is not supported in spectral variants (8-bit storage '
+            f'cannot hold spectral upsampling coefficients). In spectral variants, parameter '
+            f'\'format\' must be one of: "auto", "variant", or "float16".')
 
     sources = [k for k in ("filename", "bitmap", "data") if k in props]
     if len(sources) != 1:
@@ -72,7 +88,7 @@ def load_texels(props, name: str = "ellipse_bitmap"):
             f"{name}: exactly one of the parameters 'filename', 'bitmap' or 'data' "
             f"must be given (got {sources or 'none'})")
     source = sources[0]
-    stored_bits = 32  # What Mitsuba's bitmap would keep per channel (auto).
+    stored = "variant"  # a tensor is kept in the variant's floats
 
     if source == "data":
         try:
@@ -91,8 +107,11 @@ def load_texels(props, name: str = "ellipse_bitmap"):
         if source == "filename":
             fname = str(props["filename"])
             resolved = str(mi.file_resolver().resolve(fname))
-            if not os.path.isfile(resolved):
-                raise ValueError(f"{name}: parameter 'filename': file \"{fname}\" not found")
+            if not os.path.exists(resolved):
+                # Mitsuba's wording (its FileStream's, which bitmap reports).
+                raise ValueError(
+                    f"{name}: parameter 'filename': \"{resolved}\": I/O error while "
+                    f"attempting to open file: No such file or directory")
             try:
                 bitmap = mi.Bitmap(resolved)
             except Exception as e:
@@ -104,7 +123,8 @@ def load_texels(props, name: str = "ellipse_bitmap"):
             if not isinstance(bitmap, mi.Bitmap):
                 raise ValueError(f"{name}: parameter 'bitmap' must be a mitsuba.Bitmap")
             desc = "bitmap"
-        texels, stored_bits = _decode_bitmap(bitmap, raw, name)
+        stored = stored_format(bitmap, fmt)
+        texels = _decode_bitmap(bitmap, raw, stored, name)
 
     if texels.shape[0] < 1 or texels.shape[1] < 1:
         raise ValueError(
@@ -115,20 +135,34 @@ def load_texels(props, name: str = "ellipse_bitmap"):
         raise ValueError(
             f"{name}: the texture '{desc}' contains {bad} NaN or infinite values; "
             f"texels must be finite (replace them, e.g. with numpy.nan_to_num)")
-
-    # Reproduce the precision Mitsuba's bitmap stores, so lookups match it.
-    if fmt == "float16" or (fmt == "auto" and stored_bits == 16):
-        texels = texels.astype(np.float16).astype(np.float32)
-    elif fmt == "uint8" and stored_bits != 8:
-        q = texels if raw else linear_to_srgb(texels)  # (clipped to [0, 1])
-        q = np.floor(np.clip(q, 0, 1) * 255 + 0.5) / 255
-        texels = (q if raw else srgb_to_linear(q)).astype(np.float32)
     path = resolved if source == "filename" else None
-    return np.ascontiguousarray(texels, dtype=np.float32), TexelSource(desc, path, fmt)
+    return (np.ascontiguousarray(texels, dtype=np.float32),
+            TexelSource(desc, path, fmt, stored))
 
 
-def _decode_bitmap(bitmap, raw: bool, name: str):
-    """Convert a ``mi.Bitmap`` to linear float32 Y or RGB texels."""
+def stored_format(bitmap, fmt: str) -> str:
+    """The storage ``bitmap`` resolves ``format`` to for this image:
+    ``uint8``, ``float16`` or ``variant``. Under ``auto`` (outside spectral
+    variants, which always store the variant's floats) the bytes per channel
+    decide: 1 is uint8, 2 (16-bit PNG as well as half EXR) float16."""
+    import mitsuba as mi
+
+    if fmt != "auto":
+        return fmt
+    if mi.is_spectral:
+        return "variant"
+    per_channel = bitmap.bytes_per_pixel() // max(bitmap.channel_count(), 1)
+    return {1: "uint8", 2: "float16"}.get(per_channel, "variant")
+
+
+def _decode_bitmap(bitmap, raw: bool, stored: str, name: str):
+    """Convert a ``mi.Bitmap`` to linear float32 Y or RGB texels, with the
+    values Mitsuba's ``bitmap`` stores as ``stored`` (see
+    :func:`stored_format`): one ``Bitmap.convert`` to the stored pixel and
+    component format, as bitmap does (so rounding to 8 bits or half is
+    bitmap's own, not a second rounding of float32), then 8-bit values
+    decoded as its lookups decode them (``/ 255``, then sRGB to linear
+    unless ``raw`` or linear data)."""
     import mitsuba as mi
 
     PF = mi.Bitmap.PixelFormat
@@ -141,16 +175,23 @@ def _decode_bitmap(bitmap, raw: bool, name: str):
         raise ValueError(
             f"{name}: the image has pixel format {pf}; supported are Y[A], RGB[A] "
             f"and XYZ[A]")
-    stored_bits = {mi.Struct.Type.UInt8: 8, mi.Struct.Type.Float16: 16}.get(
-        bitmap.component_format(), 32)
     if raw:
-        # Keep the stored values as they are (e.g. normal maps).
+        # Keep the stored values as they are (e.g. normal maps), as bitmap.
         bitmap.set_srgb_gamma(False)
-    converted = bitmap.convert(target, mi.Struct.Type.Float32, False)
-    texels = np.array(converted, dtype=np.float32, copy=True)
+    T = mi.Struct.Type
+    component = {"uint8": T.UInt8, "float16": T.Float16}.get(stored, T.Float32)
+    # 8-bit storage keeps sRGB-encoded bytes (decoded per texel on lookup);
+    # float storage is linearised here.
+    srgb = stored == "uint8" and bitmap.srgb_gamma()
+    converted = bitmap.convert(target, component, srgb)
+    texels = np.array(converted, copy=True)
     if texels.ndim == 2:
         texels = texels[:, :, None]
-    return texels, stored_bits
+    if stored == "uint8":
+        texels = texels.astype(np.float32) * np.float32(1 / 255)
+        if srgb:
+            texels = srgb_to_linear(texels)
+    return texels.astype(np.float32)
 
 
 def level_sizes(width: int, height: int):

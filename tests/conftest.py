@@ -2,6 +2,8 @@
 
 ``variant_scalar_rgb`` / ``variant_llvm_ad_rgb`` set the variant and register
 the mi_ellipse plugins for it; ``variants_rgb`` runs a test in both.
+``variant_scalar_spectral`` / ``variant_llvm_ad_spectral`` / ``variants_spectral``
+do the same for the spectral variants, skipping where Mitsuba lacks them.
 """
 import mitsuba as mi
 import pytest
@@ -33,6 +35,27 @@ def variant_llvm_ad_rgb():
 @pytest.fixture(params=["scalar_rgb", "llvm_ad_rgb"])
 def variants_rgb(request):
     return _set(request.param)
+
+
+def _set_if_built(variant):
+    if variant not in mi.variants():
+        pytest.skip(f"this Mitsuba build has no {variant} variant")
+    return _set(variant)
+
+
+@pytest.fixture
+def variant_scalar_spectral():
+    return _set_if_built("scalar_spectral")
+
+
+@pytest.fixture
+def variant_llvm_ad_spectral():
+    return _set_if_built("llvm_ad_spectral")
+
+
+@pytest.fixture(params=["scalar_spectral", "llvm_ad_spectral"])
+def variants_spectral(request):
+    return _set_if_built(request.param)
 
 
 @pytest.fixture(autouse=True)

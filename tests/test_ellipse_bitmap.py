@@ -200,7 +200,7 @@ def test08_parameters_changed_rebuilds_pyramid(variant_llvm_ad_rgb):
 
 def test10_bad_data_fails_at_load(variant_scalar_rgb, tmp_path):
     cases = [
-        (dict(filename=str(tmp_path / "missing.png")), ["filename", "not found"]),
+        (dict(filename=str(tmp_path / "missing.png")), ["filename", "No such file or directory"]),
         (dict(data=mi.TensorXf(np.zeros((0, 4, 3), np.float32))), ["at least 1x1"]),
         (dict(data=mi.TensorXf(np.zeros((4, 4, 2), np.float32))), ["data", "shape", "1 or 3"]),
         (dict(data=mi.TensorXf(np.full((2, 2, 1), np.nan, np.float32))), ["NaN"]),

@@ -384,7 +384,8 @@ BAD_PARAMETERS = [
     (dict(filter_type="cubic"), ['filter_type "cubic"', '"nearest"', '"ewa"']),
     (dict(filter_type="EWA"), ['filter_type "EWA"', 'must be one of']),
     (dict(wrap_mode="tile"), ['wrap_mode "tile"', '"repeat"', '"clamp"']),
-    (dict(filename="/nonexistent/dir/missing.exr"), ["'filename'", "missing.exr", "not found"]),
+    (dict(filename="/nonexistent/dir/missing.exr"), ["'filename'", "missing.exr",
+                                                   "No such file or directory"]),
     (dict(to_uv="nan"), ["'to_uv'", "NaN or infinite"]),
 ]
 
