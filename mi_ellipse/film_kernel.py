@@ -453,6 +453,22 @@ class FilmKernel:
             self._jit_packed = uint64_type(self.packed)
         return self._jit_packed
 
+    def jit_arrays(self):
+        """The uploaded tables (for dr.freeze, which must find them on a
+        plugin of the scene; see ``ellipse_bitmap``). The box's lookups read
+        none."""
+        import mitsuba as mi
+        if self.is_box:
+            return ()
+        return (self.reach_buffer(mi.Float), self.packed_buffer(mi.UInt64))
+
+    def uploaded(self, float_type, uint64_type) -> bool:
+        """Whether the lookups' tables are on the device already (a frozen
+        function cannot upload them: Dr.Jit cannot record a copy from host
+        memory)."""
+        return self.is_box or (type(self._jit_reach) is float_type
+                               and type(self._jit_packed) is uint64_type)
+
     def __repr__(self):
         x, y = self.tables
         return (f"FilmKernel[{self.name}, support={x.support:g} x {y.support:g} strata, "

@@ -13,6 +13,7 @@ same corner order and fused multiply-adds, so they reproduce ``bitmap``.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import drjit as dr
@@ -167,6 +168,14 @@ def _split_pair(word):
     return low, high
 
 
+@functools.lru_cache(maxsize=None)
+def _gauss_legendre(n):
+    """Nodes and weights of n-point Gauss-Legendre on [-1/2, 1/2] (weights
+    summing to 1), as Python floats."""
+    xs, ws = np.polynomial.legendre.leggauss(n)
+    return tuple(float(v) for v in 0.5 * xs), tuple(float(v) for v in 0.5 * ws)
+
+
 def _is_jit() -> bool:
     return dr.is_jit_v(mi.Float)
 
@@ -210,6 +219,14 @@ class Lookups:
             self.nominal_f = mi.Float([2.0 ** -lv for lv in range(self.level_count)])
             self.inv_widths_f = mi.Float([1.0 / w for w in self.widths])
             self.inv_heights_f = mi.Float([1.0 / h for h in self.heights])
+
+    def jit_arrays(self):
+        """The JIT arrays the lookups read (for dr.freeze, which finds a
+        function's inputs on the plugin objects it traverses)."""
+        if not _is_jit():
+            return ()
+        return (self.buf, self.widths_f, self.heights_f, self.offsets_u, self.nominal_f,
+                self.inv_widths_f, self.inv_heights_f)
 
     # ------------------------------------------------------------------ utils
     def level_table(self, level):
@@ -720,9 +737,10 @@ class Lookups:
         kx_tab, ky_tab = kernel.tables
         # (The rows' reach, x rows then y rows; the rows themselves are read
         # from the packed table.)
-        reach_buf = kernel.reach_buffer(mi.Float) if _is_jit() else kernel.reach
-        packed = (kernel.packed_buffer(mi.UInt64) if _is_jit() else
-                  kernel.packed.view(np.float32).reshape(-1, 2))
+        if not kernel.is_box:  # (the box's weights are a closed form)
+            reach_buf = kernel.reach_buffer(mi.Float) if _is_jit() else kernel.reach
+            packed = (kernel.packed_buffer(mi.UInt64) if _is_jit() else
+                      kernel.packed.view(np.float32).reshape(-1, 2))
         # Maps at this level: texel sizes grow by w0 / width per axis.
         sx, sy = width / self.w0, height / self.h0
         (f00, f01), (f10, f11) = fwd
@@ -1019,16 +1037,19 @@ class Lookups:
             # [-1/2, 1/2] strata, weights w_i summing to 1 per axis.
             n = _BOX_GAUSS
             taps = n * n
-            xs, ws = np.polynomial.legendre.leggauss(n)
-            xs, ws = [float(v) for v in 0.5 * xs], [float(v) for v in 0.5 * ws]
+            xs, ws = _gauss_legendre(n)
             scale = mi.Vector2f(1.0 / self.w0, 1.0 / self.h0)
             da = dr.select(valid, ua * scale, mi.Vector2f(0.0))
             db = dr.select(valid, ub * scale, mi.Vector2f(0.0))
             if _is_jit():
-                xs_buf, ws_buf = mi.Float(xs), mi.Float(ws)
-
                 def node(i):
-                    return dr.gather(mi.Float, xs_buf, i), dr.gather(mi.Float, ws_buf, i)
+                    # Literals picked by selects, not a gathered buffer: a
+                    # buffer made at trace time cannot be recorded by dr.freeze.
+                    x, w = mi.Float(xs[-1]), mi.Float(ws[-1])
+                    for j in range(n - 2, -1, -1):
+                        x = dr.select(i == j, xs[j], x)
+                        w = dr.select(i == j, ws[j], w)
+                    return x, w
             else:
                 def node(i):
                     return xs[int(i)], ws[int(i)]

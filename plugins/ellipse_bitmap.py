@@ -67,6 +67,16 @@ def _to_uv_matrix(props):
     return m
 
 
+class _LookupCache:
+    """The last lookup a texture traced (``EllipseBitmap._lookup``), out of
+    sight of Dr.Jit's traversals: its variables are symbolic, and ``dr.freeze``
+    evaluates the JIT arrays it finds on a plugin object."""
+    __slots__ = ("entry",)
+
+    def __init__(self):
+        self.entry = None
+
+
 def _define_class():
     """Build the plugin class for the active variant (a Python plugin class is
     bound to the variant active when its ``class`` statement runs)."""
@@ -329,7 +339,8 @@ def _define_class():
             self.needs_footprint = self.filter_type in FOOTPRINT_FILTERS
             self.kernel = choice(props, "kernel", "film", KERNELS, name)
             self.film_kernel = None   # set by the integrator for a render (kernel=film)
-            self._lookup_cache = None  # the last lookup traced (see _lookup)
+            self._lookup_cache = _LookupCache()  # the last lookup traced (see _lookup)
+            self._jit_kernel = ()      # the film kernel's tables (see set_film_kernel)
             texels, self.source = load_texels(props, name)
             # A mip-mapped EXR's own levels (mi_ellipse.mipmap_exr), else None.
             levels = texture_levels(self.source.path, texels, name,
@@ -380,6 +391,10 @@ def _define_class():
                 self._to_srgb_coefficients(self.pyramid)
             self._mean = self._compute_mean(texels)
             self.lookups = Lookups(self.pyramid, self.wrap_mode, None, None)
+            # The JIT arrays the lookups read, as attributes of the plugin
+            # itself: dr.freeze finds a frozen function's inputs by
+            # traversing the plugin objects of the scene, not helper objects.
+            self._jit_arrays = self.lookups.jit_arrays()
             self.apply_settings()
 
         def apply_settings(self):
@@ -433,12 +448,12 @@ def _define_class():
                 return self._lookup_traced(si, active, decode, zero, count_texels)
             backend = dr.backend_v(mi.Float)
             key = (kind, count_texels, tuple(dr.detail.collect_indices(si)))
-            cached = self._lookup_cache
+            cached = self._lookup_cache.entry
             if cached is not None and cached[0] == key and cached[1] == dr.detail.scope(backend):
                 return cached[3]
             result = self._lookup_traced(si, mi.Bool(True), decode, zero, count_texels)
             # (si is kept: its variables stay alive, so their indices are not reused.)
-            self._lookup_cache = (key, dr.detail.scope(backend), si, result)
+            self._lookup_cache.entry = (key, dr.detail.scope(backend), si, result)
             return result
 
         def _lookup_traced(self, si, active, decode, zero, count_texels=False):
@@ -570,6 +585,12 @@ def _define_class():
             the duration of a render, with the kernel of their film and
             strata."""
             self.film_kernel = kernel if self.kernel == "film" else None
+            # Its tables on the plugin, for dr.freeze (see _build). Kept when
+            # the integrator withdraws the kernel after a render, so that the
+            # next frozen call finds them among its inputs.
+            k = self.film_kernel
+            if k is not None and dr.is_jit_v(mi.Float):
+                self._jit_kernel = k.jit_arrays()
 
         def footprint_info(self, si, active=True):
             """(major radius, minor radius, level, texels touched) of the

@@ -529,7 +529,16 @@ def _define_class():
             # Default: the centres of nx x ny strata, each footprint its
             # stratum (see the docstring's measurements).
             jitter, grid = self._sample_layout(spp)
-            with self._film_kernel_reported(scene, self.film_kernel(film, spp)):
+            kernel = self.film_kernel(film, spp)
+            if (kernel is not None and dr.flag(dr.JitFlag.FreezingScope)
+                    and not kernel.uploaded(mi.Float, mi.UInt64)
+                    and self.footprint_textures(scene)):
+                raise RuntimeError(
+                    f"ellipse_path: dr.freeze is recording a render whose film kernel "
+                    f"({kernel.name} strata) has no tables on the device yet, and a frozen "
+                    f"function cannot upload them. Render the scene once unfrozen with the "
+                    f"same film and spp ({spp}) before the first frozen call.")
+            with self._film_kernel_reported(scene, kernel):
                 return self._render_layout(scene, sensor, sampler, film, spp, film_size, seed,
                                            jitter, grid, develop, evaluate)
 
@@ -546,6 +555,9 @@ def _define_class():
             finally:
                 for t in textures:
                     t.set_film_kernel(None)
+                    # (The lookups it traced are symbolic: let them go.)
+                    if hasattr(t, "_lookup_cache"):
+                        t._lookup_cache.entry = None
 
         def _wavefront(self, sampler, film, film_size, spp, seed):
             """Seed ``sampler`` for one wavefront of ``spp`` samples per pixel
