@@ -492,14 +492,26 @@ def _corner(x: AxisTable, y: AxisTable) -> float:
     return 2.0
 
 
+def _kernel_key(rfilter, nx, ny):
+    return (str(rfilter), float(rfilter.radius()), int(nx), int(ny),
+            bool(rfilter.is_box_filter()))
+
+
+def film_kernel_built(rfilter, nx: int = 1, ny: int = 1) -> bool:
+    """Whether :func:`film_kernel` has this kernel already (building one
+    evaluates the filter with Dr.Jit and reads it back, which a ``dr.freeze``
+    recording cannot do). A box filter needs no build."""
+    return bool(rfilter.is_box_filter()) or _kernel_key(rfilter, nx, ny) in _KERNELS
+
+
 def film_kernel(rfilter, nx: int = 1, ny: int = 1) -> FilmKernel:
     """The :class:`FilmKernel` of a Mitsuba ``rfilter`` (anything with
     ``eval``, ``radius`` and ``is_box_filter``) for ``nx`` x ``ny`` strata."""
     key = str(rfilter)
     is_box = bool(rfilter.is_box_filter())
-    radius = float(rfilter.radius())
     # (Cached with its uploaded tables: the integrator asks once a render.)
-    k = (key, radius, int(nx), int(ny), is_box)
+    k = _kernel_key(rfilter, nx, ny)
+    radius = k[1]
     if k not in _KERNELS:
         f = filter_function(rfilter)
         tx = axis_table(f, radius, nx, is_box, key)

@@ -274,15 +274,27 @@ def _reduce_axis_jit(src, width, height, n_out, axis):
     UInt32, Float64 = mi.UInt32, dr.float64_array_t(mi.Float)
     texel64 = dr.float64_array_t(type(src))
     w_out, h_out = (n_out, height) if axis == "x" else (width, n_out)
-    idx, wgt = _box_taps(width if axis == "x" else height, n_out)
+    n_in = width if axis == "x" else height
+    idx, _ = _box_taps(n_in, n_out)
     o = dr.arange(UInt32, w_out * h_out)
     y = o // dr.opaque(UInt32, w_out)
     x = o - y * dr.opaque(UInt32, w_out)
     coord = x if axis == "x" else y
+    # The taps of _box_taps computed per coarse texel with its float64
+    # arithmetic (the same values bit for bit), not uploaded from numpy: a
+    # rebuild inside dr.freeze (a frozen optimisation step) cannot copy host
+    # memory. Tap t of coarse texel i is fine texel floor(i s) + t, weighted
+    # by its overlap with [i s, (i + 1) s) over s; past the row's taps 0.
+    scale = n_in / n_out
+    i = Float64(coord)
+    lo, hi = i * scale, (i + 1.0) * scale
+    first = dr.floor(lo)
     acc = None
     for t in range(idx.shape[1]):
-        j = dr.gather(UInt32, UInt32(idx[:, t].astype(np.uint32)), coord)
-        weight = dr.gather(Float64, Float64(wgt[:, t]), coord)
+        jf = first + float(t)
+        valid = (jf < hi) & (jf < float(n_in))
+        j = dr.select(valid, UInt32(jf), 0)
+        weight = dr.select(valid, (dr.minimum(hi, jf + 1.0) - dr.maximum(lo, jf)) / scale, 0.0)
         index = (y * dr.opaque(UInt32, width) + j) if axis == "x" else \
             (j * dr.opaque(UInt32, width) + x)
         term = texel64(dr.gather(type(src), src, index)) * weight

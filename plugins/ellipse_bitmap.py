@@ -395,6 +395,7 @@ def _define_class():
             # itself: dr.freeze finds a frozen function's inputs by
             # traversing the plugin objects of the scene, not helper objects.
             self._jit_arrays = self.lookups.jit_arrays()
+            self._lookup_cache.entry = None
             self.apply_settings()
 
         def apply_settings(self):
@@ -444,7 +445,8 @@ def _define_class():
             once, not twice, and runs it once. The block is Dr.Jit's scope
             id, which every symbolic loop, conditional or call advances, so
             a variable is never reused outside the block that made it."""
-            if not dr.is_jit_v(mi.Float):
+            if not dr.is_jit_v(mi.Float) or not dr.flag(dr.JitFlag.SymbolicScope):
+                # (Evaluated lookups are not kept: the texels may change.)
                 return self._lookup_traced(si, active, decode, zero, count_texels)
             backend = dr.backend_v(mi.Float)
             key = (kind, count_texels, tuple(dr.detail.collect_indices(si)))
@@ -602,6 +604,8 @@ def _define_class():
             return e.major, e.minor, mi.Float(level), mi.Float(count)
 
         def mean(self):
+            if self._mean is None:
+                self._mean = self._compute_mean(self.texels)
             mean = mi.Float(self._mean)
             if dr.is_jit_v(mi.Float) and dr.grad_enabled(self.lookups.buf):
                 # The float64 mean's value, the top level's gradient (the
@@ -634,6 +638,8 @@ def _define_class():
             if not keys or "to_uv" in keys:
                 self.to_uv_matrix = np.array(self.to_uv.matrix, dtype=np.float64)
                 self._set_transform(self.to_uv_matrix)
+            if (keys and "data" in keys) and self._rebuild_on_device():
+                return
             if not keys or "data" in keys:
                 data = np.array(self.data.numpy(), dtype=np.float32)
                 if data.ndim == 2:
@@ -646,6 +652,48 @@ def _define_class():
                     raise ValueError("parameters_changed(): ellipse_bitmap 'data' "
                                      "contains NaN or infinite values")
                 self._build(data)
+
+        def _rebuild_on_device(self):
+            """The pyramid of new ``data`` of the same shape, rebuilt with
+            Dr.Jit alone (no copy to or from the host), so that an
+            optimisation step can be frozen (``dr.freeze`` cannot record host
+            copies). The host copy of the texels and their mean follow on
+            first use. Outside a frozen function the texels are checked to be
+            finite, as by the full build. Returns False where the full build
+            is needed (another shape, scalar variants, ready-made levels,
+            spectral coefficients)."""
+            if not dr.is_jit_v(mi.Float) or self.levels_from_file or self._coefficients:
+                return False
+            shape = tuple(self.data.shape)
+            shape = shape + (1,) if len(shape) == 2 else shape
+            if shape != (self.pyramid.height, self.pyramid.width, self.channels):
+                return False
+            if not dr.flag(dr.JitFlag.FreezingScope) and \
+                    not dr.all(dr.isfinite(self.data.array), axis=None):
+                raise ValueError("parameters_changed(): ellipse_bitmap 'data' "
+                                 "contains NaN or infinite values")
+            flat = pack_levels_jit(self.data.array, shape[1], shape[0], self.channels)
+            self.pyramid.flat_jit = flat
+            self.pyramid._levels, self.pyramid._flat = None, None
+            self.lookups.buf = flat
+            self.lookups.track_grad = dr.grad_enabled(flat)
+            self._jit_arrays = self.lookups.jit_arrays()
+            self._lookup_cache.entry = None
+            self._texels_host, self._mean = None, None
+            self._emitter_distr = None   # rebuilt from the new texels on first use
+            return True
+
+        @property
+        def texels(self):
+            """Level 0 as a (H, W, C) float32 numpy array, linear."""
+            if self._texels_host is None:
+                data = np.array(self.data.numpy(), dtype=np.float32)
+                self._texels_host = data[:, :, None] if data.ndim == 2 else data
+            return self._texels_host
+
+        @texels.setter
+        def texels(self, value):
+            self._texels_host = value
 
         def to_string(self):
             w, h = self.pyramid.width, self.pyramid.height

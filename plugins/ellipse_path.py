@@ -10,7 +10,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from mi_ellipse.film_kernel import film_kernel, strata as strata_of
+from mi_ellipse.film_kernel import film_kernel, film_kernel_built, strata as strata_of
 from mi_ellipse.registry import choice, per_variant
 
 #: Names of the optional footprint AOVs, in the order they are written.
@@ -34,6 +34,12 @@ def _number(props, key, default, lo, hi):
         raise ValueError(f"ellipse_path: parameter '{key}' = {value} must be finite and "
                          f"in [{lo:g}, {hi:g}]")
     return value
+
+
+def _pyramid_textures(scene):
+    """The textures of ``scene`` that keep a pyramid built from ``data``
+    (``ellipse_bitmap``'s ``_rebuild_on_device``)."""
+    return [n for n in _scene_graph(scene) if hasattr(n, "_rebuild_on_device")]
 
 
 # ---------------------------------------------------------------------------
@@ -529,15 +535,19 @@ def _define_class():
             # Default: the centres of nx x ny strata, each footprint its
             # stratum (see the docstring's measurements).
             jitter, grid = self._sample_layout(spp)
-            kernel = self.film_kernel(film, spp)
-            if (kernel is not None and dr.flag(dr.JitFlag.FreezingScope)
-                    and not kernel.uploaded(mi.Float, mi.UInt64)
+            if (jitter == "strata" and dr.flag(dr.JitFlag.FreezingScope)
                     and self.footprint_textures(scene)):
-                raise RuntimeError(
-                    f"ellipse_path: dr.freeze is recording a render whose film kernel "
-                    f"({kernel.name} strata) has no tables on the device yet, and a frozen "
-                    f"function cannot upload them. Render the scene once unfrozen with the "
-                    f"same film and spp ({spp}) before the first frozen call.")
+                # A frozen function can neither build a film kernel (the
+                # filter is evaluated and read back) nor upload its tables.
+                built = film_kernel_built(film.rfilter(), *grid)
+                if not built or not self.film_kernel(film, spp).uploaded(mi.Float, mi.UInt64):
+                    raise RuntimeError(
+                        f"ellipse_path: dr.freeze is recording a render whose film kernel "
+                        f"({str(film.rfilter()).split('[')[0].strip()}, {grid[0]}x{grid[1]} strata) "
+                        f"is not built yet, and a frozen function cannot build it. Render "
+                        f"the scene once unfrozen with the same film and spp ({spp}) "
+                        f"before the first frozen call.")
+            kernel = self.film_kernel(film, spp)
             with self._film_kernel_reported(scene, kernel):
                 return self._render_layout(scene, sensor, sampler, film, spp, film_size, seed,
                                            jitter, grid, develop, evaluate)
@@ -674,6 +684,14 @@ def _define_class():
                     "cuda_ad_rgb, ...)")
             if isinstance(sensor, int):
                 sensor = scene.sensors()[sensor]
+            # Texture pyramids rebuilt from their differentiable ``data`` here,
+            # in the same pass as their lookups: the graph from the texels to
+            # a pyramid built before (by params.update()) is not among a
+            # frozen function's inputs (dr.freeze of an optimisation step
+            # lost every texel gradient), and one propagation consumes it.
+            for t in _pyramid_textures(scene):
+                if dr.grad_enabled(t.data):
+                    t._rebuild_on_device()
             diff = self.traces_differentials(scene)
             with dr.suspend_grad():
                 film, sampler, spp, film_size = self._prepare(sensor, seed, spp)
