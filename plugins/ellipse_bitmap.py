@@ -10,6 +10,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from mi_ellipse import emitter_sampling
 from mi_ellipse.ellipse import (ellipse_axes, footprint, known_zero, logical_not, texel_map,
                                 with_stand_in)
 from mi_ellipse.filters import WRAP_MODES, Lookups
@@ -305,6 +306,17 @@ def _define_class():
         (``raw=false`` in spectral variants). Gradients with respect to uv or
         the footprint are not tested.
 
+        Textured ``area`` emitters and ``projector``\ s are importance-sampled
+        as with ``bitmap`` (``sample_position``, ``pdf_position``,
+        ``sample_spectrum``; :mod:`mi_ellipse.emitter_sampling`): the same
+        samples give the same positions and pdfs, in proportion to the
+        level-0 texels (luminance for RGB) reconstructed as ``nearest`` or,
+        for every other filter, ``bilinear``; ``to_uv`` is not applied there,
+        as by ``bitmap``. The distribution is built on first use and rebuilt
+        with the texels (on the device in JIT variants, also inside
+        ``dr.freeze``); as with ``bitmap``, its first build cannot happen
+        while ``dr.freeze`` records, so render once before freezing.
+
         .. tab-set-code::
 
             .. code-block:: xml
@@ -397,6 +409,7 @@ def _define_class():
             self._jit_arrays = self.lookups.jit_arrays()
             self._lookup_cache.entry = None
             self.apply_settings()
+            self._texels_changed_for_sampling()
 
         def apply_settings(self):
             """Make the lookups follow ``self.settings`` (after changing it:
@@ -628,6 +641,64 @@ def _define_class():
         def is_spatially_varying(self):
             return True
 
+        # ------------------------------------------------ emitter sampling
+        # Textured area emitters and projectors sample uv as bitmap does
+        # (mi_ellipse.emitter_sampling): level-0 texels, the bilinear
+        # reconstruction for every filter but nearest, to_uv not applied.
+        def _texels_changed_for_sampling(self):
+            """Call when the texels change. As bitmap: the distribution is
+            built on first use; once it exists, it is rebuilt here at once
+            (in JIT variants on the device, from ``data``: also inside
+            dr.freeze)."""
+            built = getattr(self, "_emitter_distr", None) is not None
+            self._emitter_distr = None
+            if built:
+                self._emitter_distribution()
+
+        def _emitter_distribution(self):
+            # Its JIT arrays as an attribute of the plugin: dr.freeze finds them.
+            if self._emitter_distr is None:
+                tracing = dr.flag(dr.JitFlag.SymbolicScope)
+                if dr.is_jit_v(mi.Float) and not self._coefficients and not tracing:
+                    weights = emitter_sampling.device_weights(self.data.array, self.channels)
+                elif dr.flag(dr.JitFlag.FreezingScope):
+                    # (The host copy below would abort the process there.)
+                    raise RuntimeError(
+                        "sample_position(): ellipse_bitmap builds its emitter sampling "
+                        "distribution on first use, which cannot happen while dr.freeze "
+                        "records: render once without dr.freeze first (as for bitmap)")
+                else:
+                    with dr.scoped_set_flag(dr.JitFlag.SymbolicScope, False):
+                        texels = self.texels
+                    weights = emitter_sampling.texel_weights(texels, self._coefficients)
+                self._emitter_distr = emitter_sampling.build_distribution(
+                    weights, self.pyramid.width, self.pyramid.height)
+            return self._emitter_distr
+
+        def _sampling_args(self):
+            return (self._emitter_distribution(), self.pyramid.width, self.pyramid.height,
+                    self.filter_type != "nearest", self.wrap_mode)
+
+        def sample_position(self, sample, active=True):
+            if not dr.is_jit_v(mi.Float) and not active:
+                return mi.Point2f(0.0), mi.Float(0.0)
+            return emitter_sampling.sample_position(*self._sampling_args(), sample, active)
+
+        def pdf_position(self, p, active=True):
+            if not dr.is_jit_v(mi.Float) and not active:
+                return mi.Float(0.0)
+            return emitter_sampling.pdf_position(*self._sampling_args(), p, active)
+
+        def sample_spectrum(self, si, sample, active=True):
+            if not dr.is_jit_v(mi.Float) and not active:
+                return dr.zeros(type(si.wavelengths)), dr.zeros(mi.UnpolarizedSpectrum)
+            return emitter_sampling.sample_spectrum(self, si, sample, active)
+
+        def pdf_spectrum(self, si, active=True):
+            # Neither bitmap nor Mitsuba's Texture base class implements it.
+            raise RuntimeError("pdf_spectrum(): not implemented by ellipse_bitmap "
+                               "(as by Mitsuba's bitmap)")
+
         # ------------------------------------------------------ traversal
         def traverse(self, callback):
             # The exposed objects are updated in place by mi.SceneParameters.
@@ -680,7 +751,7 @@ def _define_class():
             self._jit_arrays = self.lookups.jit_arrays()
             self._lookup_cache.entry = None
             self._texels_host, self._mean = None, None
-            self._emitter_distr = None   # rebuilt from the new texels on first use
+            self._texels_changed_for_sampling()  # on the device, if it was built
             return True
 
         @property
