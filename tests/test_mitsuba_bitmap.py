@@ -286,12 +286,21 @@ def test06_tensor_load(variants_rgb, config):
 def test07_sample_position_consistency(variant_llvm_ad_rgb, files, config, wrap_mode):
     """The pdf sample_position returns is pdf_position at the sampled point
     (on a 256 x 256 grid of samples; Mitsuba's 10000 x 10000 would take this
-    file's whole time budget)."""
+    file's whole time budget). Added: both equal bitmap's, sampled points
+    too (a uniform sample_position with pdf 1, what a texture inherits,
+    passes Mitsuba's checks here and in test01)."""
     tex = mi.load_dict(texture(config, filename=files["carrot"], wrap_mode=wrap_mode))
     x = dr.linspace(mi.Float, 0, 1, 256)
     x, y = dr.meshgrid(x, x)
     pos, pdf = tex.sample_position(mi.Point2f(x, y))
     np.testing.assert_allclose(_f(pdf), _f(tex.pdf_position(mi.Point2f(pos))),
+                               rtol=1e-5, atol=1e-5)
+    ref = mi.load_dict(texture(bitmap_twin(config), filename=files["carrot"],
+                               wrap_mode=wrap_mode))
+    np.testing.assert_allclose(_f(pos), _f(ref.sample_position(mi.Point2f(x, y))[0]),
+                               rtol=0, atol=1e-4)  # (a texel is 0.05 wide)
+    grid = mi.Point2f(x, y)  # (the pdf at the sampled points amplifies those 1e-4)
+    np.testing.assert_allclose(_f(tex.pdf_position(grid)), _f(ref.pdf_position(grid)),
                                rtol=1e-5, atol=1e-5)
 
 
