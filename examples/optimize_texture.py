@@ -25,13 +25,25 @@ against the truth when the slower method has used its time budget).
 kernel, a Gaussian footprint): the measurement behind the docstring's note
 on why the pixel-centre EWA texture error rises again after its minimum.
 
+``--frozen`` wraps the optimisation step (render, loss, ``dr.backward``,
+``opt.step()``, ``params.update(opt)``) in ``dr.freeze``: the first calls
+record it (Adam's step count and the seed start as literals, and
+``auto_opaque`` records again when they change), later calls replay the
+recorded kernels without tracing Python. The scene is rendered once unfrozen
+before the first frozen call (a smooth film kernel's tables must be on the
+device before recording; it also saves a recording). ``--compare`` runs both
+modes for each filter type and prints their median per-iteration times.
+
 Run (about a minute on 2 cores; figure and numbers in examples/out/):
 
     .venv/bin/python examples/optimize_texture.py [--iterations 150] [--res 128] [--lr 0.02]
+    .venv/bin/python examples/optimize_texture.py --frozen
+    .venv/bin/python examples/optimize_texture.py --compare --iterations 40
 """
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import time
 from pathlib import Path
@@ -61,28 +73,72 @@ def texel_key(params) -> str:
     return next(k for k in params.keys() if k.endswith("radiance.data"))
 
 
-def optimise(scene, truth, target, iterations, lr):
-    """Adam on the texels. Returns the texture, the texture RMSE against
-    ``truth`` and the image loss per iteration, and the time per iteration."""
-    params = mi.traverse(scene)
-    key = texel_key(params)
-    opt = mi.ad.Adam(lr=lr)
-    opt[key] = mi.TensorXf(np.full(truth.shape, 0.5, np.float32))
-    params.update(opt)
-    errors, losses, times = [], [], []
-    for it in range(iterations):
-        t0 = time.perf_counter()
-        image = mi.render(scene, params, spp=1, seed=it)
+def converged_target(res: int, spp: int):
+    """The true texels and the converged target image: jittered box-pixel
+    supersampling of the truth (``bilinear``, ``spp`` samples per pixel)."""
+    with dr.suspend_grad():
+        reference_scene = load("bilinear", res)
+        params = mi.traverse(reference_scene)
+        truth = params[texel_key(params)].numpy().copy()
+        target = mi.render(reference_scene, spp=spp, seed=10_000)
+        dr.eval(target)
+    del params, reference_scene
+    gc.collect()
+    return truth, target
+
+
+def make_step(key: str, frozen: bool = False):
+    """One optimisation step of the texels ``key``: a 1-spp render, the image
+    loss, its gradient, Adam's step clipped to [0, 1], the scene updated.
+    ``frozen``: wrapped in ``dr.freeze``; call it with ``seed=mi.UInt32(it)``
+    (a Python int would be a static input, recorded again at every call)."""
+    def step(scene, params, opt, target, seed):
+        image = mi.render(scene, params, spp=1, seed=seed)
         loss = dr.mean(dr.square(image - target), axis=None)
         dr.backward(loss)
         opt.step()
         opt[key] = dr.clip(opt[key], 0.0, 1.0)
         params.update(opt)
+        return loss
+    return dr.freeze(step) if frozen else step
+
+
+def optimise(scene, truth, target, iterations, lr, frozen=False):
+    """Adam on the texels. Returns the texture, the texture RMSE against
+    ``truth`` and the image loss per iteration, the time per iteration, and
+    the number of recordings of the frozen step (0 unfrozen)."""
+    params = mi.traverse(scene)
+    key = texel_key(params)
+    opt = mi.ad.Adam(lr=lr)
+    opt[key] = mi.TensorXf(np.full(truth.shape, 0.5, np.float32))
+    params.update(opt)
+    if frozen:
+        with dr.suspend_grad():  # see the module docstring
+            dr.eval(mi.render(scene, spp=1, seed=0))
+        gc.collect()  # no stale JIT variables in the recording's inputs
+    step = make_step(key, frozen)
+    gc.collect()
+    errors, losses, times = [], [], []
+    for it in range(iterations):
+        t0 = time.perf_counter()
+        loss = step(scene, params, opt, target, mi.UInt32(it) if frozen else it)
         dr.eval(params[key])
+        dr.sync_thread()
         times.append(time.perf_counter() - t0)
         losses.append(float(loss.array[0]))
         errors.append(float(np.sqrt(np.mean((params[key].numpy() - truth) ** 2))))
-    return params[key].numpy().copy(), errors, losses, times
+    recordings = step.n_recordings if frozen else 0
+    texture = params[key].numpy().copy()
+    del step, opt, params
+    gc.collect()
+    return texture, errors, losses, times, recordings
+
+
+def steady(times, recordings=0):
+    """Median seconds per iteration once compiled (unfrozen: after the
+    first) or recorded (frozen: after the recording calls)."""
+    skip = max(recordings, 1)
+    return float(np.median(times[skip:] if len(times) > skip else times))
 
 
 def image_loss(scene, texels, target, seeds=(501, 502, 503, 504)):
@@ -112,56 +168,106 @@ def main(argv=None):
     ap.add_argument("--reference-spp", type=int, default=1024)
     ap.add_argument("--jitter", action="store_true",
                     help="EWA at jittered sample positions (no film kernel)")
+    ap.add_argument("--frozen", action="store_true",
+                    help="the optimisation step under dr.freeze")
+    ap.add_argument("--compare", action="store_true",
+                    help="run each filter type unfrozen and frozen and print the median "
+                         "per-iteration times (no figure)")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
     mi_ellipse.register()
     args.out.mkdir(parents=True, exist_ok=True)
 
-    with dr.suspend_grad():
-        # Converged target: jittered box-pixel supersampling of the truth.
-        reference_scene = load("bilinear", args.res)
-        truth = mi.traverse(reference_scene)[texel_key(mi.traverse(reference_scene))].numpy().copy()
-        target = mi.render(reference_scene, spp=args.reference_spp, seed=10_000)
-        dr.eval(target)
-        del reference_scene
+    truth, target = converged_target(args.res, args.reference_spp)
+    if args.compare:
+        return compare(args, truth, target)
 
     results = {}
     for ft in ("ewa", "bilinear"):
-        scene = load(ft, args.res)
-        if ft == "ewa" and args.jitter:
-            scene = mi.load_dict({"type": "scene", "integrator": {
-                "type": "ellipse_path", "max_depth": 1, "jitter": True}, **_children(scene)})
-        data, errors, losses, times = optimise(scene, truth, target, args.iterations, args.lr)
+        scene = scene_for(ft, args)
+        data, errors, losses, times, recordings = optimise(
+            scene, truth, target, args.iterations, args.lr, frozen=args.frozen)
         best = int(np.argmin(errors))
         # Is the truth the minimum of this model's loss? (Its loss against
         # the loss the fit reached; 4 seeds.)
         loss_truth, loss_fit = (image_loss(scene, t, target) for t in (truth, data))
         results[ft] = dict(texture=data, errors=errors, losses=losses, times=times,
-                           seconds_per_iteration=float(np.median(times[1:])),
+                           seconds_per_iteration=steady(times, recordings),
+                           recordings=recordings,
                            best=(best, errors[best]), loss_truth=loss_truth, loss_fit=loss_fit)
         print(f"{ft:9s} texture RMSE after {args.iterations} iterations {errors[-1]:.4f} "
               f"(lowest {errors[best]:.4f} at {best + 1}); image loss {losses[0]:.2e} -> "
               f"{losses[-1]:.2e}; the truth's loss {loss_truth:.2e}, the fit's {loss_fit:.2e}; "
-              f"{np.median(times[1:]) * 1e3:.0f} ms per iteration", flush=True)
+              f"{steady(times, recordings) * 1e3:.0f} ms per iteration"
+              + (f" (frozen, {recordings} recordings)" if args.frozen else ""), flush=True)
         del scene
+        gc.collect()
 
     budget = min(len(r["times"]) * r["seconds_per_iteration"] for r in results.values())
     summary = {ft: dict(texture_rmse=r["errors"][-1], lowest_texture_rmse=r["best"][1],
                         lowest_at=r["best"][0] + 1, final_image_loss=r["losses"][-1],
                         texture_rmse_at_equal_time=at_time(r["errors"], r["times"], budget),
                         image_loss_of_truth=r["loss_truth"], image_loss_of_fit=r["loss_fit"],
-                        seconds_per_iteration=r["seconds_per_iteration"])
+                        seconds_per_iteration=r["seconds_per_iteration"],
+                        first_iteration_s=r["times"][0], recordings=r["recordings"])
                for ft, r in results.items()}
     summary.update(iterations=args.iterations, res=args.res, lr=args.lr, jitter=args.jitter,
-                   reference_spp=args.reference_spp, equal_time_budget_s=budget)
+                   frozen=args.frozen, reference_spp=args.reference_spp,
+                   equal_time_budget_s=budget)
     for ft, s in summary.items():
         if isinstance(s, dict):
             print(f"{ft:9s} texture RMSE at equal time ({budget:.1f} s): "
                   f"{s['texture_rmse_at_equal_time']:.4f}")
-    name = "optimize_texture_jitter" if args.jitter else "optimize_texture"
+    name = "optimize_texture" + ("_jitter" if args.jitter else "") + (
+        "_frozen" if args.frozen else "")
     (args.out / f"{name}.json").write_text(json.dumps(summary, indent=2))
     figure(results, truth, np.array(target), args.out / f"{name}.png")
     print(f"wrote {args.out / (name + '.png')} and {args.out / (name + '.json')}")
+
+
+def scene_for(ft: str, args):
+    scene = load(ft, args.res)
+    if ft == "ewa" and args.jitter:
+        scene = mi.load_dict({"type": "scene", "integrator": {
+            "type": "ellipse_path", "max_depth": 1, "jitter": True}, **_children(scene)})
+    return scene
+
+
+def compare(args, truth, target):
+    """Each filter type unfrozen, then frozen, from the same start: per-iteration
+    times (first iteration apart) and the largest texel difference at the end."""
+    rows = []
+    for ft in ("ewa", "bilinear"):
+        texture = {}
+        for frozen in (False, True):
+            scene = scene_for(ft, args)
+            texture[frozen], _, _, times, recordings = optimise(
+                scene, truth, target, args.iterations, args.lr, frozen=frozen)
+            del scene
+            gc.collect()
+            rows.append(dict(filter_type=ft, frozen=frozen, first_ms=times[0] * 1e3,
+                             recordings=recordings, recording_ms=[t * 1e3 for t in
+                                                                  times[:recordings]],
+                             median_ms=steady(times, recordings) * 1e3,
+                             iterations=args.iterations))
+        rows[-1]["max_texel_difference"] = float(np.max(np.abs(texture[True] - texture[False])))
+        rows[-1]["speedup"] = rows[-2]["median_ms"] / rows[-1]["median_ms"]
+    print(f"\n{args.iterations} iterations at {args.res}x{args.res * 3 // 4}, 1 spp; median ms "
+          f"per iteration after the first (frozen: after the recording calls); the frozen run "
+          f"comes second, its recording finding the unfrozen run's kernels in the cache\n")
+    print("| filter_type | mode | first iteration ms | recordings | median ms | speed-up "
+          "| max texel difference |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['filter_type']} | {'frozen' if r['frozen'] else 'unfrozen'} "
+              f"| {r['first_ms']:.0f} | {r['recordings'] or '-'} | {r['median_ms']:.1f} "
+              f"| {r.get('speedup', 1.0):.2f}x | "
+              + (f"{r['max_texel_difference']:.1e}" if r["frozen"] else "-") + " |")
+    name = "optimize_texture_compare" + ("_jitter" if args.jitter else "")
+    (args.out / f"{name}.json").write_text(json.dumps(dict(
+        rows=rows, res=args.res, lr=args.lr, jitter=args.jitter,
+        reference_spp=args.reference_spp), indent=2))
+    print(f"\nwrote {args.out / (name + '.json')}")
 
 
 def _children(scene):

@@ -7,6 +7,7 @@
                        [--peers oiio:default] [--no-upgrade] -o DIR
     mi-ellipse upgrade IN.xml OUT.xml [--filter-type T]
     mi-ellipse bench [--quick] [--scene SCENE] --out DIR
+    mi-ellipse bench --texture-count [--quick] [--film box|gaussian]... --out DIR
     mi-ellipse textures [--out DIR] [--force]
     mi-ellipse maketx IN OUT.exr [--raw] [--half] [--tile N] [--compression C]
     mi-ellipse selftest [--lookups N] [--json]
@@ -35,6 +36,7 @@ __all__ = ["main", "build_parser"]
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 ALL_FILTERS = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
+TEXTURE_COUNT_FILMS = ("box", "gaussian")  # mi_ellipse.bench.texture_count.FILMS
 
 
 class CLIError(Exception):
@@ -191,9 +193,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="error vs render time of every method",
                        description="Benchmark error (RMSE, FLIP against cached references) "
                                    "against render time; write bench.json, bench.md and "
-                                   "accuracy_vs_time.png into DIR.")
+                                   "accuracy_vs_time.png into DIR. With --texture-count: "
+                                   "render time against the number of textures instead "
+                                   "(mi_ellipse.bench.texture_count), written to "
+                                   "texture_count.md and texture_count.json.")
     p.add_argument("--quick", action="store_true",
-                   help="fewer spp counts and settings, plane.xml only (<= 3 min on 2 cores)")
+                   help="fewer spp counts and settings, plane.xml only (<= 3 min on 2 cores); "
+                        "with --texture-count: N = 1, 8 and 3 renders each")
+    p.add_argument("--texture-count", action="store_true",
+                   help="render time of N = 1, 8, 32, 128 textured rectangles, ours against "
+                        "bitmap, unfrozen (tracing, execution) and under dr.freeze "
+                        "(a few minutes on 2 cores)")
+    p.add_argument("--film", dest="films", action="append", default=None,
+                   choices=TEXTURE_COUNT_FILMS,
+                   help="with --texture-count: the film's rfilter (repeatable; default: box)")
     p.add_argument("--scene", dest="scenes", type=Path, action="append", default=None,
                    metavar="SCENE", help="scene to benchmark (repeatable; default: "
                    "scenes/plane.xml with --quick, all four benchmark scenes otherwise)")
@@ -335,7 +348,34 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_texture_count(args, argv) -> int:
+    from .texture_count import FULL, QUICK, run_texture_count
+    given = [name for name, value in (("--scene", args.scenes), ("--methods", args.methods),
+                                      ("-D", args.defines), ("--max-spp", args.max_spp),
+                                      ("--ref-spp", args.ref_spp), ("--cache", args.cache))
+             if value]
+    if given:
+        raise CLIError(f"--texture-count renders its own generated scenes, without "
+                       f"references; leave out {', '.join(given)}")
+    if not args.variant.startswith(("llvm_", "cuda_")):
+        raise CLIError(f"--texture-count measures dr.freeze, which needs a JIT variant "
+                       f"(e.g. llvm_ad_rgb), not '{args.variant}'")
+    _setup_variant(args.variant)
+    plan = (QUICK if args.quick else FULL).with_films(args.films)
+    command = "mi-ellipse " + " ".join(shlex.quote(a) for a in argv)
+    result = run_texture_count(args.out, plan, progress=args.progress, command=command)
+    failed = [r for r in result["records"] if r["frozen"]["error"]]
+    print(f"Wrote {args.out}/texture_count.md and {args.out}/texture_count.json"
+          + (f" ({len(failed)} frozen runs failed: see the table)" if failed else ""))
+    return 0
+
+
 def _cmd_bench(args, argv) -> int:
+    if args.texture_count:
+        return _cmd_texture_count(args, argv)
+    if args.films:
+        raise CLIError("--film applies to --texture-count (the accuracy benchmark takes "
+                       "each scene's films)")
     from .accuracy import FULL, QUICK, parse_method, run_bench
     from .scenes import SceneFile, repo_scene
     plan = QUICK if args.quick else FULL
