@@ -108,8 +108,14 @@ def texel_map(duv_dx, duv_dy, to_uv, width: float, height: float, scale=1.0):
     Both are decided on the raw partials: ``to_uv``'s product can turn an
     infinite one into NaN (0 * inf), and finite ones near FLT_MAX into inf or
     NaN (inf - inf) by overflow, which is the infinite case too."""
-    dx = to_uv @ mi.Vector2f(duv_dx)
-    dy = to_uv @ mi.Vector2f(duv_dy)
+    # (Through to_uv with infinite entries as 0: its zero entries would make
+    # 0 * inf = NaN where its identity, a literal, folds them away. Which
+    # case a lane is in is read from the raw partials below.)
+    def finite(v):
+        v = mi.Vector2f(v)
+        return mi.Vector2f(dr.select(dr.isinf(v.x), 0.0, v.x), dr.select(dr.isinf(v.y), 0.0, v.y))
+    dx = to_uv @ finite(duv_dx)
+    dy = to_uv @ finite(duv_dy)
     a = mi.Vector2f(dx.x * width * scale, dx.y * height * scale)
     b = mi.Vector2f(dy.x * width * scale, dy.y * height * scale)
     undefined = _any_nan(duv_dx.x, duv_dx.y, duv_dy.x, duv_dy.y)
@@ -145,6 +151,11 @@ def known_zero(*vectors) -> bool:
     for v in vectors:
         for c in (v.x, v.y):
             if dr.is_jit_v(c):
+                # (Empty, as in a default-constructed interaction: no
+                # partials, the bilinear lookup, as bitmap, which never
+                # reads them.)
+                if dr.width(c) == 0:
+                    continue
                 if c.state != dr.VarState.Literal or c[0] != 0:
                     return False
             elif c != 0:
@@ -171,7 +182,8 @@ def level_of(radius_texels, target_texels, level_count: int):
     shrinks to ``target_texels``: each level up halves it. Clamped to
     [0, level_count - 1]; 0 means the finest level."""
     ratio = dr.maximum(radius_texels / target_texels, 1.0)
-    return dr.clip(dr.log2(ratio), 0.0, float(level_count - 1))
+    top = float(level_count - 1) if isinstance(level_count, int) else level_count - 1.0
+    return dr.clip(dr.log2(ratio), 0.0, top)
 
 
 def level_covariance(e: Ellipse, sx, sy, reconstruction):

@@ -212,6 +212,11 @@ class Lookups:
         self.widths = [w for w, _ in pyramid.sizes]
         self.heights = [h for _, h in pyramid.sizes]
         self.offsets = [int(o) for o in pyramid.offsets]
+        # The top level's index, and its offset (the 1x1 mean texel).
+        self.top, self.top_u = float(self.level_count - 1), self.level_count - 1
+        self.top_offset = self.offsets[-1]
+        self.levels_arg = self.level_count
+        self.tables = [self._table_numbers(lv) for lv in range(self.level_count)]
         if _is_jit():
             self.widths_f = mi.Float(self.widths)
             self.heights_f = mi.Float(self.heights)
@@ -219,6 +224,24 @@ class Lookups:
             self.nominal_f = mi.Float([2.0 ** -lv for lv in range(self.level_count)])
             self.inv_widths_f = mi.Float([1.0 / w for w in self.widths])
             self.inv_heights_f = mi.Float([1.0 / h for h in self.heights])
+            # Everything a lookup knows of this texture's size as opaque
+            # values, not literals: the code traced for a texture is then the
+            # same for every texture of a scene (whatever its size), and
+            # Dr.Jit merges their callables into one, each reading its sizes
+            # from its call data (32 textures of 5 sizes: 5 callables before).
+            self.w0, self.h0 = dr.opaque(mi.Float, self.w0), dr.opaque(mi.Float, self.h0)
+            self.top = dr.opaque(mi.Float, self.level_count - 1)
+            self.top_u = dr.opaque(mi.UInt32, self.level_count - 1)
+            self.top_offset = dr.opaque(mi.UInt32, self.offsets[-1])
+            self.levels_arg = dr.opaque(mi.Float, self.level_count)
+            self.tables = [(dr.opaque(mi.Float, w), dr.opaque(mi.Float, h),
+                            dr.opaque(mi.UInt32, o), dr.opaque(mi.Float, iw),
+                            dr.opaque(mi.Float, ih))
+                           for w, h, o, iw, ih in self.tables]
+
+    def _table_numbers(self, lv):
+        w, h = float(self.widths[lv]), float(self.heights[lv])
+        return w, h, self.offsets[lv], 1.0 / w, 1.0 / h
 
     def jit_arrays(self):
         """The JIT arrays the lookups read (for dr.freeze, which finds a
@@ -226,7 +249,9 @@ class Lookups:
         if not _is_jit():
             return ()
         return (self.buf, self.widths_f, self.heights_f, self.offsets_u, self.nominal_f,
-                self.inv_widths_f, self.inv_heights_f)
+                self.inv_widths_f, self.inv_heights_f, self.w0, self.h0, self.top,
+                self.top_u, self.top_offset, self.levels_arg) + tuple(
+                    v for table in self.tables for v in table)
 
     # ------------------------------------------------------------------ utils
     def level_table(self, level):
@@ -234,9 +259,7 @@ class Lookups:
         numbers for a constant level, per-lane arrays for a per-lane
         ``mi.UInt32`` level."""
         if isinstance(level, int) or not _is_jit():
-            lv = int(level)
-            w, h = float(self.widths[lv]), float(self.heights[lv])
-            return w, h, self.offsets[lv], 1.0 / w, 1.0 / h
+            return self.tables[int(level)]
         return (dr.gather(mi.Float, self.widths_f, level),
                 dr.gather(mi.Float, self.heights_f, level),
                 dr.gather(mi.UInt32, self.offsets_u, level),
@@ -271,6 +294,39 @@ class Lookups:
         if isinstance(a, tuple):
             return tuple(dr.select(cond, x, y) for x, y in zip(a, b))
         return dr.select(cond, a, b)
+
+    def loops_over_levels(self, uv):
+        """Whether a lookup's two levels are visited by a loop (JIT variants,
+        no gradients tracked): the level's code is then traced once, not
+        twice. Each texture of a scene is traced in every render (a BSDF's
+        callable per instance), so the traced code is the cost per texture.
+        With gradients the levels stay two calls (the loops' reverse mode
+        is the sum-style replay, which a blend of two levels is not)."""
+        return _is_jit() and not (self.track_grad or dr.grad_enabled(uv))
+
+    def two_levels(self, level_sums, level_value, l0u, l1u, t, run0, run1):
+        """The blend ``(1 - t) v0 + t v1`` of a lookup at levels ``l0u``
+        (lanes ``run0``) and ``l1u`` (``run1``), as a loop of at most two
+        iterations. ``level_sums(level, mask)`` gives (reference texel,
+        weighted sum of differences, weight sum, texels), ``level_value``
+        the level's value from them. Returns (value, texels)."""
+        t1 = dr.select(run1, t, 0.0)
+
+        def body(k, v0, value, count):
+            first = k == 0
+            lv = dr.select(first, l0u, l1u)
+            mask = dr.select(first, run0, run1)
+            ref, acc, wsum, n = level_sums(lv, mask)
+            v = level_value(lv, mask, ref, acc, wsum)
+            # (As blend(v0, v1, t): exactly v0 where both levels agree.)
+            value = dr.select(first, v, blend(v0, v, t1))
+            return k + 1, dr.select(first, v, v0), value, count + mi.UInt32(n)
+
+        _, _, value, count = dr.while_loop(
+            state=(mi.UInt32(0), self.zero(), self.zero(), mi.UInt32(0)),
+            cond=lambda k, v0, value, count: (run0 | run1) & ((k == 0) | ((k == 1) & run1)),
+            body=body, labels=("k", "v0", "value", "count"), label="two_levels")
+        return value, count
 
     def wrap(self, x, n, inv_n):
         """Wrap integer-valued float coordinates ``x`` into [0, n) (floats).
@@ -371,14 +427,14 @@ class Lookups:
     # ------------------------------------------------------- mip filters
     def level_of_major(self, e):
         """Trilinear's level: where the major *diameter* is one texel (GPUs)."""
-        return level_of(2.0 * e.major, 1.0, self.level_count)
+        return level_of(2.0 * e.major, 1.0, self.levels_arg)
 
     def trilinear(self, uv, lvl, active):
         """Bilinear lookups at the two levels around fractional ``lvl``."""
         l0 = dr.floor(lvl)
         t = lvl - l0
         l0u = mi.UInt32(l0)
-        l1u = dr.minimum(l0u + 1, self.level_count - 1)
+        l1u = dr.minimum(l0u + 1, self.top_u)
         v0 = self.bilinear(uv, active, l0u)
         v1 = self.bilinear(uv, active & (t > 0), l1u)
         return blend(v0, v1, t)
@@ -390,7 +446,7 @@ class Lookups:
         number of taps is major/minor (at most ``max_eccentricity``) spread
         evenly over the major axis. Returns (value, number of taps)."""
         e = clamp_eccentricity(e, max_eccentricity)
-        lvl = level_of(2.0 * e.minor, 1.0, self.level_count)
+        lvl = level_of(2.0 * e.minor, 1.0, self.levels_arg)
         taps = dr.clip(dr.ceil(e.major / e.minor - 1e-3), 1.0, max_eccentricity)
         axis = mi.Vector2f(e.major * e.cos / self.w0, e.major * e.sin / self.h0)
         # Whole periods off first: at |uv| = 1e7 float32 steps by 1 and
@@ -646,7 +702,7 @@ class Lookups:
 
     def coarsest(self, active):
         """The single texel of the 1x1 top level: the texture's mean."""
-        return self.gather(mi.Float(0.0), mi.Float(0.0), 1.0, self.offsets[-1], active)
+        return self.gather(mi.Float(0.0), mi.Float(0.0), 1.0, self.top_offset, active)
 
     def ewa(self, uv, e, params, active):
         """Elliptical weighted average between the two levels around the one
@@ -655,10 +711,10 @@ class Lookups:
         Returns (value, level, texels touched)."""
         radius, max_ecc, max_minor, alpha, recon = params
         e = clamp_eccentricity(e, max_ecc)
-        lvl = level_of(e.minor, max_minor, self.level_count)
+        lvl = level_of(e.minor, max_minor, self.levels_arg)
         l0 = dr.floor(lvl)
         t = lvl - l0
-        top = self.level_count - 1
+        top, top_u = self.top, self.top_u
         # Magnification (footprint below a texel) or an undefined footprint
         # (NaN/zero Jacobian): bilinear at level 0. Infinite: the mean.
         magnify = active & _not(e.huge) & (_not(e.valid) | (e.major < 1.0))
@@ -669,16 +725,22 @@ class Lookups:
             # The two levels around lvl, blended: the level never pops.
             e = Ellipse(major, minor, cos, sin, True, False)
             l0u = mi.UInt32(dr.minimum(l0, top))
-            l1u = dr.minimum(l0u + 1, top)
-            ref0, acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
-            run1 = run & (t > 0)
-            ref1, acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
+            l1u = dr.minimum(l0u + 1, top_u)
             # An ellipse that catches no texel centre (possible only with
             # reconstruction <= 1/2 and a tiny minor radius) falls back to
             # bilinear. With more, the ellipse holds a disc of radius > 0.71
             # texel, which always holds a texel centre: no fallback traced
             # (were one missed, the value would be the centre's texel).
             fallback = not self.always_hits
+            run1 = run & (t > 0)
+            if self.loops_over_levels(uv):
+                return self.two_levels(
+                    lambda lv, mask: self.ewa_level(uv, e, lv, alpha, recon, mask),
+                    lambda lv, mask, ref, acc, wsum: self.level_value(
+                        uv, ref, acc, wsum, 0.0, mask, lv, fallback),
+                    l0u, l1u, t, run, run1)
+            ref0, acc0, wsum0, n0 = self.ewa_level(uv, e, l0u, alpha, recon, run)
+            ref1, acc1, wsum1, n1 = self.ewa_level(uv, e, l1u, alpha, recon, run1)
             v0 = self.level_value(uv, ref0, acc0, wsum0, 0.0, run, l0u, fallback)
             v1 = self.level_value(uv, ref1, acc1, wsum1, 0.0, run1, l1u, fallback)
             return blend(v0, v1, dr.select(run1, t, 0.0)), mi.UInt32(n0 + n1)
@@ -690,7 +752,7 @@ class Lookups:
         value = self.branch(magnify, lambda uv, v: self.bilinear(uv, magnify), lambda uv, v: v,
                             (uv, value))
         value = dr.select(at_top, self.coarsest(at_top), value)
-        level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
+        level = dr.select(run, lvl, dr.select(at_top, top, 0.0))
         count = dr.select(run, count, dr.select(magnify, 4, 1))
         return value, level, count
 
@@ -968,10 +1030,10 @@ class Lookups:
         # -> 29 ms at 256x192 (a cap of two levels gained no more).
         widen = dr.clip(e.minor / dr.maximum(unclamped_minor, 1e-30), 1.0, 2.0)
         lvl = level_of(0.5 * e.minor * widen, max_minor * kernel.level_texels,
-                       self.level_count)
+                       self.levels_arg)
         l0 = dr.floor(lvl)
         t = lvl - l0
-        top = self.level_count - 1
+        top, top_u = self.top, self.top_u
         # Level-0 blur of a texel's tent in strata along the screen axis
         # where it is least: beyond the tables, the texel is larger than the
         # kernel along both (magnification; one axis beyond them is
@@ -1013,12 +1075,18 @@ class Lookups:
 
         def levels(uv, l0, t):
             l0u = mi.UInt32(dr.minimum(l0, top))
-            l1u = dr.minimum(l0u + 1, top)
+            l1u = dr.minimum(l0u + 1, top_u)
             # The coarser level's weight: 0 to 1 across _FILM_BLEND around
             # the midpoint (continuous: no level pops).
             t = dr.clip((t - 0.5) * (1.0 / _FILM_BLEND) + 0.5, 0.0, 1.0)
             run0 = run & (t < 1.0)
             run1 = run & (t > 0.0)
+            if self.loops_over_levels(uv):
+                return self.two_levels(
+                    lambda lv, mask: self.film_level(uv, fwd, inv, lv, kernel, mask),
+                    lambda lv, mask, ref, acc, wsum: self.level_value(
+                        uv, ref, acc, wsum, 1e-6, mask, lv),
+                    l0u, l1u, t, run0, run1)
             ref0, acc0, wsum0, n0 = self.film_level(uv, fwd, inv, l0u, kernel, run0)
             ref1, acc1, wsum1, n1 = self.film_level(uv, fwd, inv, l1u, kernel, run1)
             # A support that holds (almost) no weight: bilinear at that level.
@@ -1075,7 +1143,7 @@ class Lookups:
                 # row: 16 texel reads a lookup, not 4 per point. Both are
                 # loops, which lanes that do not magnify leave at once, also
                 # where gradients make the branches selects.
-                cx, cy = self.texel_position(uv, float(self.w0), float(self.h0))
+                cx, cy = self.texel_position(uv, self.w0, self.h0)
                 ox, oy = dr.floor(cx - reach_x), dr.floor(cy - reach_y)
                 rx, ry = cx - ox, cy - oy   # the centre within the block
 
@@ -1144,6 +1212,6 @@ class Lookups:
                             lambda uv, v, w: v,
                             (uv, value, dr.select(magnify, 1.0, to_bilinear)))
         value = dr.select(at_top, self.coarsest(at_top), value)
-        level = dr.select(run, lvl, dr.select(at_top, float(top), 0.0))
+        level = dr.select(run, lvl, dr.select(at_top, top, 0.0))
         count = dr.select(run, count + dr.select(partly, 4, 0), dr.select(magnify, touched, 1))
         return value, level, count

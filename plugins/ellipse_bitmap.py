@@ -370,6 +370,8 @@ def _define_class():
             self.projection_matrix = m
             local = mi.ScalarTransform4f(mi.ScalarMatrix4f(np.linalg.inv(m).tolist()))
             self._to_local = mi.Transform4f(local)
+            if dr.is_jit_v(mi.Float):
+                dr.make_opaque(self._to_local)  # (as _to_uv)
             self.to_uv_matrix = _to_uv_matrix(props)
             self._set_transform(self.to_uv_matrix)
             self._build(texels, levels)
@@ -378,6 +380,10 @@ def _define_class():
         def _set_transform(self, m):
             self.to_uv = mi.ScalarTransform3f(mi.ScalarMatrix3f(m.tolist()))
             self._to_uv = mi.Transform3f(self.to_uv)
+            if dr.is_jit_v(mi.Float):
+                # Opaque, as the sizes (see Lookups): one callable for all
+                # textures, whatever their transforms.
+                dr.make_opaque(self._to_uv)
 
         def _build(self, texels, levels=None):
             self.texels = texels                      # level 0, linear
@@ -430,6 +436,9 @@ def _define_class():
             for i in range(flat.shape[0]):
                 c = mi.srgb_model_fetch(mi.ScalarColor3f(*[float(v) for v in flat[i, :3]]))
                 flat[i, :3] = [c[0], c[1], c[2]]  # (a view: pyr.flat changes)
+            if self.source.stored == "float16":
+                # (bitmap keeps its coefficients in the stored precision too.)
+                flat[:, :3] = flat[:, :3].astype(np.float16).astype(np.float32)
 
         def _compute_mean(self, texels):
             if self.channels == 1:
@@ -494,16 +503,14 @@ def _define_class():
                 # The film's kernel: the Jacobian in level-0 texels per stratum,
                 # undefined (NaN: bilinear) or infinite (the mean) as for EWA.
                 a, b, undefined, infinite = texel_map(
-                    duv_dx, duv_dy, self._to_uv, float(self.pyramid.width),
-                    float(self.pyramid.height))
+                    duv_dx, duv_dy, self._to_uv, lk.w0, lk.h0)
                 a = dr.select(undefined, mi.Vector2f(dr.nan),
                               dr.select(infinite, mi.Vector2f(dr.inf), a))
                 value, level, count = lk.film(uv, a, b, self.film_kernel, self._params, good)
                 if count_texels:  # footprint_info: the map's semi-axes
                     e = ellipse_axes(a, b)
             else:
-                e_raw = footprint(duv_dx, duv_dy, self._to_uv, float(self.pyramid.width),
-                                  float(self.pyramid.height), self._params[0])
+                e_raw = footprint(duv_dx, duv_dy, self._to_uv, lk.w0, lk.h0, self._params[0])
                 e = with_stand_in(e_raw)
                 value, level, count = lk.footprint_filter(ft, uv, e, self._params, good)
                 e = e_raw  # footprint_info reports the footprint as given
@@ -579,7 +586,7 @@ def _define_class():
             uv = self._to_uv @ self.parametrisation(si)[0]
             finite = dr.isfinite(uv.x) & dr.isfinite(uv.y)
             uv = dr.select(finite, uv, mi.Point2f(0.5))
-            w, h = float(self.pyramid.width), float(self.pyramid.height)
+            w, h = lk.w0, lk.h0
             pos = mi.Point2f(dr.fma(uv.x, w, -0.5), dr.fma(uv.y, h, -0.5))
             pos_i = mi.Point2i(dr.floor(pos))
             x0, y0 = mi.Float(pos_i.x), mi.Float(pos_i.y)

@@ -689,9 +689,13 @@ def _define_class():
             # a pyramid built before (by params.update()) is not among a
             # frozen function's inputs (dr.freeze of an optimisation step
             # lost every texel gradient), and one propagation consumes it.
-            for t in _pyramid_textures(scene):
-                if dr.grad_enabled(t.data):
-                    t._rebuild_on_device()
+            # (Reverse mode only: in forward mode the texels' tangents were
+            # propagated into the pyramid before the render, as Mitsuba's
+            # forward-mode recipe asks.)
+            if mode == dr.ADMode.Backward:
+                for t in _pyramid_textures(scene):
+                    if dr.grad_enabled(t.data):
+                        t._rebuild_on_device()
             diff = self.traces_differentials(scene)
             with dr.suspend_grad():
                 film, sampler, spp, film_size = self._prepare(sensor, seed, spp)

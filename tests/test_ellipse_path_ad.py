@@ -214,12 +214,39 @@ def test04_gradients_with_a_gaussian_film_strata_and_aovs(variant_llvm_ad_rgb):
     _check_gradient(scene, "plane.emitter.radiance.data", spp=4, aov_weights=False)
 
 
-@pytest.mark.parametrize("key", ["floor.bsdf.reflectance.value", "wall.bsdf.reflectance.data",
-                                 "light.emitter.radiance.data"])
+@pytest.mark.parametrize("key", ["floor.bsdf.reflectance.value", "wall.bsdf.reflectance.data"])
 def test05_bsdf_and_emitter_gradients(variant_llvm_ad_rgb, key):
-    """A diffuse reflectance value, an EWA-textured diffuse wall and the
-    textured light (reached by next-event estimation and BSDF sampling)."""
+    """A diffuse reflectance value and an EWA-textured diffuse wall."""
     _check_gradient(_room(), key, spp=4, count=3)
+
+
+def test05b_textured_light_gradient(variant_llvm_ad_rgb):
+    """The textured light, reached by next-event estimation and BSDF
+    sampling. Its texture samples the light's surface by brightness (as
+    ``bitmap``), so a finite difference of one texel moves every emitter
+    sample and measures noise; scaling all texels leaves that distribution
+    as it is. The check is the directional derivative along the texels
+    themselves: sum(grad * data) against central differences of
+    data * (1 +- eps)."""
+    key = "light.emitter.radiance.data"
+    scene = _room()
+    weights = _weights(scene)
+    params, grad = _reverse(scene, key, weights, 4)
+    base = np.array(params[key]).copy()
+    kind = type(params[key])
+    ad = float(np.sum(grad * base))
+    losses = []
+    for s in (1.0, -1.0):
+        params[key] = kind(base * (1.0 + s * 1e-2))
+        params.update()
+        with dr.suspend_grad():
+            image = mi.render(scene, spp=4, seed=SEED_GRAD)
+        losses.append(float(np.sum(np.array(image, np.float64) * np.array(weights))))
+    params[key] = kind(base)
+    params.update()
+    fd = (losses[0] - losses[1]) / (2e-2)
+    assert abs(ad) > 1e-2
+    assert ad == pytest.approx(fd, rel=2e-3)
 
 
 @pytest.mark.parametrize("make", [_plane, _mirror])

@@ -376,7 +376,7 @@ def _load_errors(data) -> List[str]:
              (dict(alpha=math.nan), ("alpha", "finite")),
              (dict(reconstruction=math.nan), ("reconstruction", "finite")),
              (dict(filter_type="cubic"), ("filter_type", "ewa")),
-             (dict(filename="/nonexistent/x.exr"), ("filename", "not found"))]
+             (dict(filename="/nonexistent/x.exr"), ("filename", "No such file or directory"))]
     for kw, words in cases:
         d = dict(type="ellipse_bitmap", **kw)
         if "filename" not in kw:
