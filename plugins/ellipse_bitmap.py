@@ -317,6 +317,18 @@ def _define_class():
         ``dr.freeze``); as with ``bitmap``, its first build cannot happen
         while ``dr.freeze`` records, so render once before freezing.
 
+        Many textures: a texture's sizes, offsets and ``to_uv`` are opaque
+        values (Dr.Jit call data), so every ``ellipse_bitmap`` of a scene
+        traces the same code and Dr.Jit merges them into one callable; a
+        second lookup at the same interaction in the same basic block (a
+        BSDF's ``eval_pdf_sample``) reuses the first. ``dr.freeze`` of
+        ``mi.render`` (and of a gradient step with ``ellipse_path``) records
+        and replays: the lookups' arrays are attributes of the plugin, and a
+        ``data`` change of the same shape rebuilds the pyramid on the device
+        (host copies cannot be recorded; the texels' finiteness is then
+        checked only outside a frozen function). Measured by ``mi-ellipse
+        bench --texture-count`` (README, "Many textures, frozen renders").
+
         .. tab-set-code::
 
             .. code-block:: xml
@@ -407,7 +419,7 @@ def _define_class():
                 self.pyramid = Pyramid(texels, levels)
             if self._coefficients:
                 self._to_srgb_coefficients(self.pyramid)
-            self._mean = self._compute_mean(texels)
+            self._mean = None   # (computed on first use: mean() is rarely called)
             self.lookups = Lookups(self.pyramid, self.wrap_mode, None, None)
             # The JIT arrays the lookups read, as attributes of the plugin
             # itself: dr.freeze finds a frozen function's inputs by

@@ -318,6 +318,13 @@ def _define_class():
         from ``film.rfilter()``: the stratum's box for ``box``, a
         cardinal-like kernel for ``gaussian``) and reports it, for the
         render, to every ``kernel=film`` texture (``set_film_kernel``).
+        Under ``dr.freeze`` a smooth film's kernel must exist before the
+        first frozen call (building it evaluates the filter and uploads its
+        tables, which a recording cannot do): render once unfrozen with the
+        same film and spp; a recording that would build one stops with an
+        error saying so. Its path loop is recorded once (Dr.Jit's
+        ``OptimizeLoops`` off around it: it records a body a second time to
+        drop an unchanged loop variable, and every texture with it).
         Measured (``mi-ellipse bench``, plane, EWA film kernel, RMSE against
         each film's own reference): see the README's table; before, with
         full-pixel footprints at non-square counts, 2, 8 and 32 spp were 2-3x

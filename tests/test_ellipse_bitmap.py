@@ -271,3 +271,57 @@ def test12_spectral_variants_render_like_bitmap(variant, tmp_path):
     a, b = render("bitmap"), render("ellipse_bitmap")
     assert np.all(np.isfinite(b))
     np.testing.assert_allclose(a, b, atol=1e-3)
+
+
+def test13_traced_lookups_are_reused_only_where_valid(variant_llvm_ad_rgb):
+    """A second lookup at the same interaction in the same basic block reuses
+    the first (a BSDF's eval_pdf_sample traces its texture once); one in
+    another block (here a symbolic conditional) or of another kind
+    (``footprint_info`` counts texels) does not. Checked inside a symbolic
+    call, against the same lookups evaluated one by one."""
+    import drjit as dr
+    rng = np.random.default_rng(13)
+    data = rng.random((9, 11, 3)).astype(np.float32)
+    tex = mi.load_dict({"type": "ellipse_bitmap", "data": mi.TensorXf(data)})
+    n = 64
+    uv = rng.uniform(0, 1, (n, 2)).astype(np.float32)
+    jac = rng.normal(0, 0.05, (n, 4)).astype(np.float32)
+
+    def interaction():
+        si = dr.zeros(mi.SurfaceInteraction3f, n)
+        si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
+        si.duv_dx = mi.Vector2f(jac[:, 0], jac[:, 1])
+        si.duv_dy = mi.Vector2f(jac[:, 2], jac[:, 3])
+        return si
+
+    ref = np.array(tex.eval(interaction()))
+    ref_count = np.array(tex.footprint_info(interaction())[3])
+    mask = uv[:, 0] > 0.5
+
+    def body(u, v, dx, dy):
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.uv, si.duv_dx, si.duv_dy = mi.Point2f(u, v), dx, dy
+        first = tex.eval(si)
+        again = tex.eval(si)                       # same block: reused
+        inner = dr.if_stmt((si.uv,), u > 0.5, lambda q: tex.eval(si) * 2.0,
+                           lambda q: mi.Color3f(0.0))
+        after = tex.eval(si)                       # after the conditional: a new block
+        count = tex.footprint_info(si)[3]
+        # A lookup made inside a conditional is not reused after it.
+        inner_count = dr.if_stmt((si.uv,), u > 0.5, lambda q: tex.footprint_info(si)[3],
+                                 lambda q: mi.Float(0.0))
+        count_after = tex.footprint_info(si)[3]
+        return first, again, inner, after, count, inner_count, count_after
+
+    si = interaction()
+    # (A mask as dr.switch's last argument would be taken as its active mask.)
+    out = dr.switch(mi.UInt32(dr.opaque(mi.UInt32, 0, n)), [body], si.uv.x, si.uv.y,
+                    si.duv_dx, si.duv_dy)
+    first, again, inner, after, count, inner_count, count_after = (np.array(v) for v in out)
+    for name, v in (("first", first), ("again", again), ("after", after)):
+        assert np.abs(v - ref).max() <= 1e-6, (name, np.abs(v - ref).max())
+    np.testing.assert_allclose(inner[:, mask], 2.0 * ref[:, mask], atol=1e-6)
+    np.testing.assert_array_equal(count, ref_count)
+    np.testing.assert_array_equal(count_after, ref_count)
+    np.testing.assert_array_equal(inner_count[mask], ref_count[mask])
+    assert ref_count.max() > 4       # (the footprints cover more than a bilinear lookup)
