@@ -477,8 +477,9 @@ def _define_class():
             the first one's variables: a BSDF's ``eval_pdf_sample`` (``sample``
             and ``eval_pdf``, with different masks) then traces the filter
             once, not twice, and runs it once. The block is Dr.Jit's scope
-            id, which every symbolic loop, conditional or call advances, so
-            a variable is never reused outside the block that made it."""
+            id, which changes where a symbolic loop, conditional or call
+            ends: a variable made inside one is never reused after it (one
+            made before it may be, inside it: that is valid code)."""
             if not dr.is_jit_v(mi.Float) or not dr.flag(dr.JitFlag.SymbolicScope):
                 # (Evaluated lookups are not kept: the texels may change.)
                 return self._lookup_traced(si, active, decode, zero, count_texels)
