@@ -484,13 +484,17 @@ def _define_class():
                 # (Evaluated lookups are not kept: the texels may change.)
                 return self._lookup_traced(si, active, decode, zero, count_texels)
             backend = dr.backend_v(mi.Float)
-            key = (kind, count_texels, tuple(dr.detail.collect_indices(si)))
+            # footprint_info (count_texels) is the integrator's, called outside
+            # any BSDF's callable with a mask that matters: it keeps its mask.
+            mask = mi.Bool(active) if count_texels else mi.Bool(True)
+            key = (kind, count_texels, tuple(dr.detail.collect_indices(si)),
+                   mask.index if count_texels else None)
             cached = self._lookup_cache.entry
             if cached is not None and cached[0] == key and cached[1] == dr.detail.scope(backend):
                 return cached[3]
-            result = self._lookup_traced(si, mi.Bool(True), decode, zero, count_texels)
+            result = self._lookup_traced(si, mask, decode, zero, count_texels)
             # (si is kept: its variables stay alive, so their indices are not reused.)
-            self._lookup_cache.entry = (key, dr.detail.scope(backend), si, result)
+            self._lookup_cache.entry = (key, dr.detail.scope(backend), (si, mask), result)
             return result
 
         def _lookup_traced(self, si, active, decode, zero, count_texels=False):
