@@ -143,6 +143,16 @@ def _any_nan(*values):
     return out
 
 
+def uv_partials(si):
+    """``(si.duv_dx, si.duv_dy)``, or literal zeros where the interaction
+    has none (a default-constructed one has empty arrays there): no
+    footprint, the bilinear lookup, as ``bitmap``, which never reads them."""
+    if dr.width(si.duv_dx) == 0 or dr.width(si.duv_dy) == 0:
+        zero = dr.zeros(mi.Vector2f)
+        return zero, zero
+    return si.duv_dx, si.duv_dy
+
+
 def known_zero(*vectors) -> bool:
     """Whether every component of ``vectors`` is zero and known to be before
     any kernel runs: a literal 0 in JIT variants (``dr.zeros``, as Mitsuba's
@@ -151,11 +161,6 @@ def known_zero(*vectors) -> bool:
     for v in vectors:
         for c in (v.x, v.y):
             if dr.is_jit_v(c):
-                # (Empty, as in a default-constructed interaction: no
-                # partials, the bilinear lookup, as bitmap, which never
-                # reads them.)
-                if dr.width(c) == 0:
-                    continue
                 if c.state != dr.VarState.Literal or c[0] != 0:
                     return False
             elif c != 0:

@@ -32,12 +32,8 @@ _RHO2_MIN = 1e-12  # squared distance to the axis below which u is undefined
 _HUGE = 1e20       # u-derivative there: finite, so to_uv's zeros don't make NaN
 
 
-def position_partials(si):
-    """(dp_dx, dp_dy) on the tangent plane from the uv partials (none, as in
-    a default-constructed interaction: zero)."""
-    duv_dx, duv_dy = si.duv_dx, si.duv_dy
-    if dr.width(duv_dx) == 0 or dr.width(duv_dy) == 0:
-        duv_dx = duv_dy = dr.zeros(mi.Vector2f)
+def position_partials(si, duv_dx, duv_dy):
+    """(dp_dx, dp_dy) on the tangent plane from the uv partials."""
     dp_dx = dr.fma(si.dp_du, duv_dx.x, si.dp_dv * duv_dx.y)
     dp_dy = dr.fma(si.dp_du, duv_dy.x, si.dp_dv * duv_dy.y)
     return dp_dx, dp_dy

@@ -12,7 +12,7 @@ import numpy as np
 
 from mi_ellipse import emitter_sampling
 from mi_ellipse.ellipse import (ellipse_axes, footprint, known_zero, logical_not, texel_map,
-                                with_stand_in)
+                                uv_partials, with_stand_in)
 from mi_ellipse.filters import WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
@@ -511,7 +511,7 @@ def _define_class():
             e, level, count = None, 0.0, 4
             if ft == "nearest":
                 value, count = lk.nearest(uv, good), 1
-            elif ft == "bilinear" or known_zero(si.duv_dx, si.duv_dy):
+            elif ft == "bilinear" or known_zero(*uv_partials(si)):
                 # (A Jacobian known to be zero, as for an emitter sampled in
                 # next-event estimation, gives the documented bilinear lookup:
                 # the filter is then not even traced.)
@@ -537,9 +537,10 @@ def _define_class():
         def parametrisation(self, si):
             """(uv, duv_dx, duv_dy): the shape's, or the projection's with
             its analytic Jacobian (mi_ellipse.projection)."""
+            duv_dx, duv_dy = uv_partials(si)
             if self.projection == "uv":
-                return si.uv, si.duv_dx, si.duv_dy
-            dp_dx, dp_dy = position_partials(si)
+                return si.uv, duv_dx, duv_dy
+            dp_dx, dp_dy = position_partials(si, duv_dx, duv_dy)
             t = self._to_local
             return project(self.projection, t @ mi.Point3f(si.p),
                            t @ mi.Vector3f(dp_dx), t @ mi.Vector3f(dp_dy))

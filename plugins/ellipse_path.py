@@ -36,12 +36,6 @@ def _number(props, key, default, lo, hi):
     return value
 
 
-def _pyramid_textures(scene):
-    """The textures of ``scene`` that keep a pyramid built from ``data``
-    (``ellipse_bitmap``'s ``_rebuild_on_device``)."""
-    return [n for n in _scene_graph(scene) if hasattr(n, "_rebuild_on_device")]
-
-
 # ---------------------------------------------------------------------------
 #                  Which textures of a scene need footprints
 # ---------------------------------------------------------------------------
@@ -92,7 +86,15 @@ def footprint_textures(scene):
     footprint (attribute ``needs_footprint``), each with the shapes using it.
 
     Returns a list of ``(texture, [shape, ...])``."""
+    return _scene_textures(scene)[0]
+
+
+def _scene_textures(scene):
+    """(:func:`footprint_textures`, the textures that keep a pyramid built
+    from ``data``, ``ellipse_bitmap``'s ``_rebuild_on_device``), from one
+    walk of the scene graph."""
     parents = _scene_graph(scene)
+    pyramids = [n for n in parents if hasattr(n, "_rebuild_on_device")]
     out = []
     for node in parents:
         if not getattr(node, "needs_footprint", False):
@@ -109,7 +111,7 @@ def footprint_textures(scene):
                 todo.extend(parents.get(n, []))
         if shapes:
             out.append((node, shapes))
-    return out
+    return out, pyramids
 
 
 # ---------------------------------------------------------------------------
@@ -435,6 +437,10 @@ def _define_class():
         def footprint_textures(self, scene):
             """Footprint-needing textures of ``scene`` with their shapes
             (cached per scene; see :func:`footprint_textures`)."""
+            return self._scene_textures(scene)[0]
+
+        def _scene_textures(self, scene):
+            """:func:`_scene_textures`, cached per scene."""
             # Keyed by the scene's shapes, not the scene: holding the scene
             # (which owns this integrator) would be a reference cycle through
             # C++ that keeps every loaded scene, and its emitters in every
@@ -443,7 +449,7 @@ def _define_class():
             entry = self._held.gate.get(id(scene))
             if (entry is None or len(entry[0]) != len(shapes)
                     or any(a is not b for a, b in zip(entry[0], shapes))):
-                entry = (shapes, footprint_textures(scene))
+                entry = (shapes, _scene_textures(scene))
                 self._held.gate = {id(scene): entry}  # only the last scene's
             return entry[1]
 
@@ -700,7 +706,7 @@ def _define_class():
             # propagated into the pyramid before the render, as Mitsuba's
             # forward-mode recipe asks.)
             if mode == dr.ADMode.Backward:
-                for t in _pyramid_textures(scene):
+                for t in self._scene_textures(scene)[1]:
                     if dr.grad_enabled(t.data):
                         t._rebuild_on_device()
             diff = self.traces_differentials(scene)

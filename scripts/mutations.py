@@ -256,8 +256,8 @@ MUTATIONS = [
              "                    if False:\n                        t._rebuild_on_device()",
              ("tests/test_freeze.py",), "frozen gradient steps lose the texel gradients"),
     Mutation("ad_pyramid_rebuilt_in_forward_mode", "plugins/ellipse_path.py",
-             "            if mode == dr.ADMode.Backward:\n                for t in _pyramid_textures(scene):",
-             "            if True:\n                for t in _pyramid_textures(scene):",
+             "            if mode == dr.ADMode.Backward:\n                for t in self._scene_textures(scene)[1]:",
+             "            if True:\n                for t in self._scene_textures(scene)[1]:",
              ("tests/test_ellipse_path_ad.py",), "forward-mode tangents dropped by a rebuild"),
     Mutation("two_levels_blend_reversed", "mi_ellipse/filters.py",
              "value = dr.select(first, v, blend(v0, v, t1))",
@@ -281,8 +281,8 @@ MUTATIONS = [
              "uv = (mi.Point2f(pos) + rest) * inv_res",
              ("tests/test_emitter_sampling.py",), "bilinear emitters sampled as nearest"),
     Mutation("empty_partials_not_bilinear", "mi_ellipse/ellipse.py",
-             "                if dr.width(c) == 0:\n                    continue\n",
-             "",
+             "    if dr.width(si.duv_dx) == 0 or dr.width(si.duv_dy) == 0:",
+             "    if False:",
              ("tests/test_mitsuba_bitmap.py",), "a default interaction's empty partials reach the filter"),
 ]
 

@@ -638,13 +638,20 @@ def test21_freeze_bsdf_eval(variant_llvm_ad_rgb, files, config, bsdf, auto_opaqu
     def evaluate(bsdf, uv):
         return bsdf.eval(mi.BSDFContext(), _surface(uv), mi.Vector3f(0, 0, 1), active=True)
 
+    assert_frozen_eval(evaluate, lambda: mi.load_dict(frozen_bsdf(bsdf, config, files)),
+                       auto_opaque)
+
+
+def assert_frozen_eval(evaluate, load, auto_opaque):
+    """``evaluate(load(), uv)`` frozen equals it unfrozen on five calls,
+    with at most two recordings."""
     def check():
         frozen = dr.freeze(evaluate, auto_opaque=auto_opaque)
-        loaded = mi.load_dict(frozen_bsdf(bsdf, config, files))
+        obj = load()
         n = 5
         for _ in range(n):
             uv = dr.full(mi.Point2f, 0.5, n + 2)
-            assert dr.allclose(frozen(loaded, uv), evaluate(loaded, uv))
+            assert dr.allclose(frozen(obj, uv), evaluate(obj, uv))
         assert 0 < frozen.n_recordings <= 2
 
     isolated(check)
@@ -671,13 +678,4 @@ def test23_freeze_projector_eval(variant_llvm_ad_rgb, files, config, auto_opaque
     def evaluate(emitter, uv):
         return emitter.eval(_surface(uv), True)
 
-    def check():
-        frozen = dr.freeze(evaluate, auto_opaque=auto_opaque)
-        emitter = mi.load_dict(projector(config, files))
-        n = 5
-        for _ in range(n):
-            uv = dr.full(mi.Point2f, 0.5, n + 2)
-            assert dr.allclose(frozen(emitter, uv), evaluate(emitter, uv))
-        assert 0 < frozen.n_recordings <= 2
-
-    isolated(check)
+    assert_frozen_eval(evaluate, lambda: mi.load_dict(projector(config, files)), auto_opaque)
