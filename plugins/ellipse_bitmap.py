@@ -749,13 +749,15 @@ def _define_class():
                                      "contains NaN or infinite values")
                 self._build(data)
 
-        def _rebuild_on_device(self):
+        def _rebuild_on_device(self, check=True):
             """The pyramid of new ``data`` of the same shape, rebuilt with
             Dr.Jit alone (no copy to or from the host), so that an
             optimisation step can be frozen (``dr.freeze`` cannot record host
             copies). The host copy of the texels and their mean follow on
             first use. Outside a frozen function the texels are checked to be
-            finite, as by the full build. Returns False where the full build
+            finite, as by the full build (``check``; ``ellipse_path``'s
+            reverse pass rebuilds texels checked by the update before it).
+            Returns False where the full build
             is needed (another shape, scalar variants, ready-made levels,
             spectral coefficients)."""
             if not dr.is_jit_v(mi.Float) or self.levels_from_file or self._coefficients:
@@ -764,7 +766,7 @@ def _define_class():
             shape = shape + (1,) if len(shape) == 2 else shape
             if shape != (self.pyramid.height, self.pyramid.width, self.channels):
                 return False
-            if not dr.flag(dr.JitFlag.FreezingScope) and \
+            if check and not dr.flag(dr.JitFlag.FreezingScope) and \
                     not dr.all(dr.isfinite(self.data.array), axis=None):
                 raise ValueError("parameters_changed(): ellipse_bitmap 'data' "
                                  "contains NaN or infinite values")

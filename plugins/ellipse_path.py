@@ -708,7 +708,7 @@ def _define_class():
             if mode == dr.ADMode.Backward:
                 for t in self._scene_textures(scene)[1]:
                     if dr.grad_enabled(t.data):
-                        t._rebuild_on_device()
+                        t._rebuild_on_device(check=False)
             diff = self.traces_differentials(scene)
             with dr.suspend_grad():
                 film, sampler, spp, film_size = self._prepare(sensor, seed, spp)
