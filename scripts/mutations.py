@@ -291,6 +291,11 @@ MUTATIONS = [
              "*uv_partials(si), self._to_uv, lk.w0, lk.h0)",
              ("tests/test_film_projection.py",),
              "kernel=film under a projection fed the shape's uv partials, not the projection's Jacobian"),
+    Mutation("film_footprint_without_to_uv", "plugins/ellipse_bitmap.py",
+             "duv_dx, duv_dy, self._to_uv, lk.w0, lk.h0)",
+             "duv_dx, duv_dy, mi.Transform3f(), lk.w0, lk.h0)",
+             ("tests/test_film_projection.py",),
+             "kernel=film's footprint not mapped by to_uv's linear part (the uv still are)"),
     # ---- strata and the user's settings
     Mutation("spp_exponent_overridden_by_strata", "plugins/ellipse_path.py",
              "if differentials and strata is not None and self.spp_exponent_default:",
