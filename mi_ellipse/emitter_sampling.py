@@ -104,6 +104,27 @@ def build_distribution(weights, width: int, height: int):
     return tables
 
 
+def distribution_of(texture):
+    """The emitter sampling distribution of an ``ellipse_bitmap`` (built
+    from its texels as ``bitmap`` builds its own; in JIT variants on the
+    device, from ``data``, which also works inside dr.freeze)."""
+    tracing = dr.flag(dr.JitFlag.SymbolicScope)
+    if dr.is_jit_v(mi.Float) and not texture._coefficients and not tracing:
+        weights = device_weights(texture.data.array, texture.channels)
+    elif dr.flag(dr.JitFlag.FreezingScope):
+        # (The host copy below would abort the process there.)
+        raise RuntimeError(
+            "sample_position(): ellipse_bitmap builds its emitter sampling "
+            "distribution on first use, which cannot happen while dr.freeze "
+            "records: render once without dr.freeze first (as for bitmap)")
+    else:
+        with dr.scoped_set_flag(dr.JitFlag.SymbolicScope, False):
+            texels = texture.texels
+        weights = texel_weights(texels, texture._coefficients)
+    return build_distribution(
+        weights, texture.pyramid.width, texture.pyramid.height)
+
+
 def jit_tables(values, width: int, height: int):
     """(conditional CDF per row (H W), marginal CDF (H), 1 / total, total):
     ``DiscreteDistribution2D``'s tables (sums in double, stored as float32)

@@ -78,6 +78,18 @@ class _LookupCache:
         self.entry = None
 
 
+def _to_srgb_coefficients(pyr, stored):
+    """The pyramid's texels as sRGB-model coefficients, in place."""
+    # Mitsuba's spectral bitmap stores sRGB-model coefficients per texel.
+    flat = pyr.flat.reshape(-1, 4)
+    for i in range(flat.shape[0]):
+        c = mi.srgb_model_fetch(mi.ScalarColor3f(*[float(v) for v in flat[i, :3]]))
+        flat[i, :3] = [c[0], c[1], c[2]]  # (a view: pyr.flat changes)
+    if stored == "float16":
+        # (bitmap keeps its coefficients in the stored precision too.)
+        flat[:, :3] = flat[:, :3].astype(np.float16).astype(np.float32)
+
+
 def _define_class():
     """Build the plugin class for the active variant (a Python plugin class is
     bound to the variant active when its ``class`` statement runs)."""
@@ -418,7 +430,7 @@ def _define_class():
             else:
                 self.pyramid = Pyramid(texels, levels)
             if self._coefficients:
-                self._to_srgb_coefficients(self.pyramid)
+                _to_srgb_coefficients(self.pyramid, self.source.stored)
             self._mean = None   # (computed on first use: mean() is rarely called)
             self.lookups = Lookups(self.pyramid, self.wrap_mode, None, None)
             # The JIT arrays the lookups read, as attributes of the plugin
@@ -441,16 +453,6 @@ def _define_class():
                 self._params = tuple(dr.opaque(mi.Float, s[k]) for k in DEFAULTS)
             else:
                 self._params = tuple(s[k] for k in DEFAULTS)
-
-        def _to_srgb_coefficients(self, pyr):
-            # Mitsuba's spectral bitmap stores sRGB-model coefficients per texel.
-            flat = pyr.flat.reshape(-1, 4)
-            for i in range(flat.shape[0]):
-                c = mi.srgb_model_fetch(mi.ScalarColor3f(*[float(v) for v in flat[i, :3]]))
-                flat[i, :3] = [c[0], c[1], c[2]]  # (a view: pyr.flat changes)
-            if self.source.stored == "float16":
-                # (bitmap keeps its coefficients in the stored precision too.)
-                flat[:, :3] = flat[:, :3].astype(np.float16).astype(np.float32)
 
         def _compute_mean(self, texels):
             if self.channels == 1:
@@ -683,21 +685,7 @@ def _define_class():
         def _emitter_distribution(self):
             # Its JIT arrays as an attribute of the plugin: dr.freeze finds them.
             if self._emitter_distr is None:
-                tracing = dr.flag(dr.JitFlag.SymbolicScope)
-                if dr.is_jit_v(mi.Float) and not self._coefficients and not tracing:
-                    weights = emitter_sampling.device_weights(self.data.array, self.channels)
-                elif dr.flag(dr.JitFlag.FreezingScope):
-                    # (The host copy below would abort the process there.)
-                    raise RuntimeError(
-                        "sample_position(): ellipse_bitmap builds its emitter sampling "
-                        "distribution on first use, which cannot happen while dr.freeze "
-                        "records: render once without dr.freeze first (as for bitmap)")
-                else:
-                    with dr.scoped_set_flag(dr.JitFlag.SymbolicScope, False):
-                        texels = self.texels
-                    weights = emitter_sampling.texel_weights(texels, self._coefficients)
-                self._emitter_distr = emitter_sampling.build_distribution(
-                    weights, self.pyramid.width, self.pyramid.height)
+                self._emitter_distr = emitter_sampling.distribution_of(self)
             return self._emitter_distr
 
         def _sampling_args(self):
