@@ -55,8 +55,7 @@ import numpy as np
 mi.set_variant("llvm_ad_rgb")
 
 import mi_ellipse  # noqa: E402  (registers ellipse_bitmap and ellipse_path)
-from mi_ellipse.bench.scenes import repo_scene  # noqa: E402
-from mi_ellipse.bench.textures import ensure_scene_textures  # noqa: E402
+from mi_ellipse.bench.scenes import ensure_scene_textures, repo_scene  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "out"
 SCENE = repo_scene("plane.xml")

@@ -24,7 +24,7 @@ ROUGH_MODES = ("none", "glossy", "camera")
 
 # Defaults (the class docstring says why; ``python -m mi_ellipse.bench.integrator_bench``
 # measures them).
-DEFAULT_OFFSET = 0.3          # mental ray's projection helper, as issue 4 asks
+DEFAULT_OFFSET = 0.3          # mental ray's projection helper's offset
 DEFAULT_SPP_EXPONENT = 0.0    # full-pixel footprints at every sample count
 
 

@@ -1,6 +1,6 @@
 """Backward-pass time and peak memory of ``ellipse_path`` (path replay, EWA
 texture) against its own primal and against Mitsuba's ``prb`` + ``bitmap``
-on the same scene at the same spp (issue 14).
+on the same scene at the same spp.
 
 Two scenes: the horizon plane of ``scenes/plane.xml`` (an emissive
 checkerboard seen directly, max_depth 1; the texels are the parameter) and a

@@ -1,4 +1,4 @@
-"""What the film-matched kernel costs at about a megapixel (issue 13).
+"""What the film-matched kernel costs at about a megapixel.
 
     python scripts/film_cost.py [--res 1024] [--runs 5] [--scenes plane,zoneplate,tunnel,mirror]
                                 [--films box,gaussian] [--out docs/film_cost.md]

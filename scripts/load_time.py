@@ -1,4 +1,4 @@
-"""Load time and memory of ellipse_bitmap for a large texture (issue 2).
+"""Load time and memory of ellipse_bitmap for a large texture.
 
     python scripts/load_time.py [--size 4096] [--runs 3]
 

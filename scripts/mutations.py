@@ -1,5 +1,5 @@
 """Deliberate bugs, one at a time, in a temporary copy of the tree: which of
-them survive the test files that should catch them (issue 15).
+them survive the test files that should catch them.
 
 A development tool, not part of ``make test``. The tree (without .venv and
 .git) is copied once to a temporary folder; the copy, not this checkout, is
@@ -50,43 +50,43 @@ class Mutation:
     why: str = ""
 
 
-# The strata code of plugins/ellipse_path.py is being rewritten (issue 13:
-# n_x x n_y strata for every spp). When it changes, update OLD/NEW here: the
-# bug is "each stratum keeps the full pixel's footprint" (no 1/n shrink).
+# The strata's footprint scale (n_x x n_y strata for every spp) in
+# mi_ellipse/path/loop.py. When it changes, update OLD/NEW here: the bug is
+# "each stratum keeps the full pixel's footprint" (no 1/n shrink).
 STRATA = Mutation(
     "strata_not_shrunk", "mi_ellipse/path/loop.py",
     old="fp_scale = (1.0 / strata[0], 1.0 / strata[1])",
     new="fp_scale = (1.0, 1.0)  # MUTATION: strata keep full-pixel footprints",
-    tests=FILM_TESTS + PATH_TESTS, why="issue 15 table: strata footprints not shrunk")
+    tests=FILM_TESTS + PATH_TESTS, why="strata footprints not shrunk")
 
 MUTATIONS = [
-    # ---- the issue's table and the chance one
+    # ---- strata, rough camera, anisotropic taps, eval_1_grad, bilinear weights, reconstruction
     STRATA,
     Mutation("rough_camera_doubled", "mi_ellipse/path/footprints.py",
              "out.append(_uv_partials(si, dp))", "out.append(2.0 * _uv_partials(si, dp))",
-             PATH_TESTS, "issue 15 table: rough=camera partials doubled"),
+             PATH_TESTS, "rough=camera partials doubled"),
     Mutation("aniso_half_spread", "mi_ellipse/filters/anisotropic.py",
              "axis = mi.Vector2f(e.major * e.cos / self.w0, e.major * e.sin / self.h0)",
              "axis = mi.Vector2f(0.5 * e.major * e.cos / self.w0, 0.5 * e.major * e.sin / self.h0)",
-             FILTER_TESTS, "issue 15 table: taps over half the major axis"),
+             FILTER_TESTS, "taps over half the major axis"),
     Mutation("aniso_half_taps", "mi_ellipse/filters/anisotropic.py",
              "taps = dr.clip(dr.ceil(e.major / e.minor - 1e-3), 1.0, max_eccentricity)",
              "taps = dr.clip(dr.ceil(0.5 * e.major / e.minor - 1e-3), 1.0, max_eccentricity)",
-             FILTER_TESTS, "issue 15 table: half as many taps"),
+             FILTER_TESTS, "half as many taps"),
     Mutation("grad_swapped", "plugins/ellipse_bitmap.py",
              "return mi.Vector2f(w * (m00 * gx + m10 * gy), h * (m01 * gx + m11 * gy))",
              "return mi.Vector2f(h * (m01 * gx + m11 * gy), w * (m00 * gx + m10 * gy))",
-             ("tests/test_oracles.py",) + BITMAP_TESTS, "issue 15 table: eval_1_grad swapped"),
+             ("tests/test_oracles.py",) + BITMAP_TESTS, "eval_1_grad swapped"),
     Mutation("bilinear_weights_2e-6", "mi_ellipse/filters/bilinear.py",
              "weight = (1.0 * (w1.x if bx else w0.x))",
              "weight = ((1.0 + 2e-6) * (w1.x if bx else w0.x))",
-             BITMAP_TESTS, "issue 15 table: bilinear weights x (1 + 2e-6)"),
+             BITMAP_TESTS, "bilinear weights x (1 + 2e-6)"),
     Mutation("recon_in_level0_texels", "mi_ellipse/ellipse.py",
              "    sxx = dr.fma(ax, ax, dr.fma(bx, bx, reconstruction))\n"
              "    syy = dr.fma(ay, ay, dr.fma(by, by, reconstruction))",
              "    sxx = dr.fma(ax, ax, dr.fma(bx, bx, reconstruction * sx * sx))\n"
              "    syy = dr.fma(ay, ay, dr.fma(by, by, reconstruction * sy * sy))",
-             FILTER_TESTS, "issue 15: reconstruction in level-0 texels on coarse levels"),
+             FILTER_TESTS, "reconstruction in level-0 texels on coarse levels"),
     # ---- EWA
     Mutation("ewa_level_off_by_one", "mi_ellipse/filters/ewa.py",
              "e = clamp_eccentricity(e, max_ecc)\n        lvl = level_of(e.minor, max_minor, self.levels_arg)\n        l0 = dr.floor(lvl)",
@@ -161,7 +161,7 @@ MUTATIONS = [
              "scale = float(sampler.sample_count()) ** -self.spp_exponent if differentials",
              "scale = float(sampler.sample_count()) ** self.spp_exponent if differentials",
              PATH_TESTS, "footprints grow with spp"),
-    # ---- film-matched kernels (issue 13)
+    # ---- film-matched kernels
     Mutation("strata_rows_use_nx", "mi_ellipse/path/strata.py",
              "(mi.Float(row) + 0.5) * (1.0 / ny))", "(mi.Float(row) + 0.5) * (1.0 / nx))",
              FILM_TESTS, "stratum rows placed with the column count"),

@@ -1,5 +1,5 @@
 """Render time of EWA vs bilinear with the same integrator and the same
-differentials (issue 3's render-cost target), on scenes/plane.xml at 1 spp.
+differentials (the cost of the filter in a render), on scenes/plane.xml at 1 spp.
 
     python scripts/render_ratio.py [--res 256,512] [--runs 9]
 

@@ -37,8 +37,7 @@ def main(argv=None):
     from mi_ellipse import metrics
     from mi_ellipse.plugins.ellipse_path import footprint_textures
     from mi_ellipse.bench.reference import get_reference, BOX
-    from mi_ellipse.bench.scenes import SceneFile, load_scene
-    from mi_ellipse.bench.textures import ensure_scene_textures
+    from mi_ellipse.bench.scenes import SceneFile, ensure_scene_textures, load_scene
 
     path = Path(args.scene)
     ensure_scene_textures(path)

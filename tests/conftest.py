@@ -66,8 +66,7 @@ def _collect_garbage():
     Mitsuba's BumpMap::eval_pdf during the BSDF dispatch of a later render)
     when Python's cycle collector ran at its own moment; with the collector
     disabled, or run here between tests, they pass. Suspected: a collection
-    clearing a Python texture that a C++ plugin still holds (not root-caused;
-    see the closing note of issue 13)."""
+    clearing a Python texture that a C++ plugin still holds (not root-caused)."""
     yield
     import gc
     gc.collect()

@@ -1,4 +1,4 @@
-"""Independent numpy oracles of the documented lookups (issue 15).
+"""Independent numpy oracles of the documented lookups.
 
 Written plainly from the documentation (README, ellipse_bitmap's docstring),
 never from the library: float64, dense matrices, explicit loops where they

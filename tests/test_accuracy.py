@@ -1,4 +1,4 @@
-"""The product's main promise on a tiny scene (issue 15): EWA at 1 spp is
+"""The product's main promise on a tiny scene: EWA at 1 spp is
 closer to the converged image than Mitsuba's bitmap bilinear at 16 spp.
 
 A scaled-down ``scenes/plane.xml``: an emissive checkerboard plane to the

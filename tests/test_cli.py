@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from mi_ellipse.bench.cli import main
-from mi_ellipse.bench.scenes import SceneFile, builtin_twin, supersampled
+from mi_ellipse.bench.scenes import SceneFile, builtin_twin, ensure_scene_textures, supersampled
 from mi_ellipse.testing import images_close  # noqa: F401  (fixture)
-from mi_ellipse.bench.textures import TEXTURES, checker, ensure_scene_textures, zoneplate
+from mi_ellipse.bench.textures import TEXTURES, checker, zoneplate
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "scenes"

@@ -1,4 +1,4 @@
-"""Differentiable filtering (issue 8): gradients of ellipse_bitmap lookups
+"""Differentiable filtering: gradients of ellipse_bitmap lookups
 with respect to its texels, through the Dr.Jit-built pyramid, in reverse and
 forward mode, against the brute-force EWA weights and central finite
 differences (the filters are linear in the texels, so both are exact up to

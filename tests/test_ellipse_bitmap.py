@@ -1,4 +1,4 @@
-"""ellipse_bitmap as a drop-in for Mitsuba's bitmap (issue 2): loading,
+"""ellipse_bitmap as a drop-in for Mitsuba's bitmap: loading,
 parity of nearest/bilinear with bitmap, the pyramid, and every error path."""
 import zlib
 

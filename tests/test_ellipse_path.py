@@ -1,4 +1,4 @@
-"""ellipse_path (issue 4): same estimator as Mitsuba's path, partials at
+"""ellipse_path: same estimator as Mitsuba's path, partials at
 primary hits, offset independence, gating, specular chains, AOVs.
 
 Most checks read what a texture *sees*: ``ep_probe`` is an emissive texture

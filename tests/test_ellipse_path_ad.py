@@ -1,4 +1,4 @@
-"""Inverse rendering through ``mi.render`` with ``ellipse_path`` (issue 14):
+"""Inverse rendering through ``mi.render`` with ``ellipse_path``:
 path replay as Mitsuba's ``prb``, on the samples of ``render()``.
 
 Gradients are checked against central finite differences of the same

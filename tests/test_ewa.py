@@ -1,4 +1,4 @@
-"""The elliptical filter (issue 3) against independent oracles: a brute-force
+"""The elliptical filter against independent oracles: a brute-force
 numpy convolution, a level-colour pyramid, and invariances."""
 import math
 

@@ -1,4 +1,4 @@
-"""The film-matched kernel (``ellipse_bitmap`` ``kernel=film``, issue 13).
+"""The film-matched kernel (``ellipse_bitmap`` ``kernel=film``).
 
 Oracles, each independent of the lookup code:
 * the kernel itself: the splat identity sum_j f(s_j) k(y - s_j) = C f(y)
@@ -73,7 +73,7 @@ def test02_box_film_is_the_stratum_box(variant_scalar_rgb):
 
 
 def test03_gaussian_kernel_shape(variant_scalar_rgb):
-    """The issue's description of the gaussian film's 1-spp kernel:
+    """The shape of the gaussian film's 1-spp kernel:
     k(0) ~ 1, k(0.5) ~ 0.54, zero at 1 px, lobes ~ -0.07 near 1.3 px."""
     t = fk.film_kernel(_rfilter("gaussian"), 1, 1).tables[0]
     k = lambda s: float(t.eval(np.array([s]))[0])

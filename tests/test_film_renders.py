@@ -1,5 +1,5 @@
-"""Renders with film-matched kernels against closed-form film integrals
-(issue 13): an orthographic camera over a textured emissive plane, where the
+"""Renders with film-matched kernels against closed-form film integrals:
+an orthographic camera over a textured emissive plane, where the
 pixel -> uv map is affine, so the film's reference is an integral of the
 bilinear texture computed here in numpy (dense sub-samples), not a render.
 """

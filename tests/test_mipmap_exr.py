@@ -1,4 +1,4 @@
-"""Mip-mapped OpenEXR textures (issue 9): round trip of a pyramid, the plugin
+"""Mip-mapped OpenEXR textures: round trip of a pyramid, the plugin
 using a file's levels (equal to its own build, and visibly the file's when
 they differ), and the files it must refuse or rebuild: missing levels,
 truncated files, other level sizes (ROUND_DOWN), changed precision."""

@@ -1,4 +1,4 @@
-"""OpenImageIO as peer and as a source of textures (issue 9).
+"""OpenImageIO as peer and as a source of textures.
 
 OpenImageIO is an optional extra (``pip install 'mi_ellipse[oiio]'``): the
 tests that need it are skipped with that message when it is absent; the

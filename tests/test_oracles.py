@@ -1,4 +1,4 @@
-"""Lookups against independent numpy oracles (issue 15): anisotropic and
+"""Lookups against independent numpy oracles: anisotropic and
 trilinear taps, EWA on coarse pyramid levels, eval_1_grad, spectral
 upsampling, to_uv changed through mi.traverse.
 
@@ -180,7 +180,7 @@ def test04b_eval_1_grad_follows_bitmap_with_rotated_to_uv(variant_llvm_ad_rgb):
     documented promise). Both scale the texel-space gradient by (width,
     height) after to_uv's transpose instead of before, which is not the
     derivative of eval_1 when width != height and to_uv rotates; this test
-    pins the parity, the report of issue 15 describes the difference."""
+    pins the parity."""
     rng = np.random.default_rng(114)
     data = rng.random((H, W, 1)).astype(np.float32)
     to_uv = mi.ScalarTransform4f().rotate([0, 0, 1], 25).scale([2.0, 0.7, 1])

@@ -1,4 +1,4 @@
-"""Projection mappings (issue 7): uv and analytic Jacobians against numerical
+"""Projection mappings: uv and analytic Jacobians against numerical
 differentiation of a plain numpy statement of each projection."""
 import drjit as dr
 import mitsuba as mi

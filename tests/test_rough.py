@@ -1,5 +1,5 @@
 """ellipse_path's ``rough`` modes against a numpy version of the documented
-camera approximation (issue 15).
+camera approximation.
 
 After a rough bounce the differentials are lost; ``rough="camera"`` gives
 textures pbrt-v4's approximation: the footprint the point would have if the

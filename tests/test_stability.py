@@ -1,4 +1,4 @@
-"""Hard cases stay numerically stable (issue 6).
+"""Hard cases stay numerically stable.
 
 Adversarial and property-based lookups of ``ellipse_bitmap`` with hand-made
 surface interactions, in ``llvm_ad_rgb`` (thousands of lanes per call) and
@@ -709,7 +709,7 @@ def test27b_film_kernel_to_uv_overflow_is_the_mean(variant_llvm_ad_rgb, name):
     """Finite partials near FLT_MAX that a rotating, scaling ``to_uv``
     overflows are the infinite footprint, the texture's mean, for
     kernel=film as for kernel=gaussian: both classify the map with
-    ellipse.texel_map. (Session 3 suspected inf - inf = NaN here, which
+    ellipse.texel_map. (inf - inf = NaN was suspected here, which
     would have been the undefined case, bilinear; the product is computed
     with FMAs and gives inf, in scalar_rgb too.)"""
     from mi_ellipse.bench.selftest import film_texture

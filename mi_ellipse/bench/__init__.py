@@ -13,6 +13,7 @@ projection benchmarks, and the ``mi-ellipse`` command:
 ``scenes``             parsed XML scenes, their built-in twins, loading
 ``reference``          converged references (supersampled once, cached EXR)
 ``accuracy``           ``mi-ellipse bench``: error against time
+``report``             the benchmark's bench.md (tables, summaries, targets)
 ``compare``            ``mi-ellipse compare``: side by side, crops, heat maps
 ``figures``            the benchmark's plots
 ``oiio_peer``          OpenImageIO's TextureSystem on the same lookups

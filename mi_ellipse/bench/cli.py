@@ -109,43 +109,44 @@ def _crop(text: str):
     return x, y, w, h
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="mi-ellipse",
-        description="Elliptical projection (EWA) texture filtering for Mitsuba 3: render, "
-                    "compare filters, benchmark accuracy against time.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
+def _common_args(p, defines: bool = True) -> None:
+    """--variant and (with ``defines``) -D KEY=VALUE."""
+    p.add_argument("--variant", default=DEFAULT_VARIANT,
+                   help=f"Mitsuba variant (default: {DEFAULT_VARIANT})")
+    if defines:
+        p.add_argument("-D", dest="defines", action="append", type=_define, default=[],
+                       metavar="KEY=VALUE", help="set a scene <default> parameter "
+                       "(repeatable)")
 
-    def common(p, defines=True):
-        p.add_argument("--variant", default=DEFAULT_VARIANT,
-                       help=f"Mitsuba variant (default: {DEFAULT_VARIANT})")
-        if defines:
-            p.add_argument("-D", dest="defines", action="append", type=_define, default=[],
-                           metavar="KEY=VALUE", help="set a scene <default> parameter "
-                           "(repeatable)")
 
-    def cached(p):
-        p.add_argument("--cache", type=Path, default=None, metavar="DIR",
-                       help="where references are cached (default: $MI_ELLIPSE_CACHE or "
-                            "cache/ in the repository)")
-        p.add_argument("--ref-spp", type=_positive_int, default=None, metavar="N",
-                       help="samples per pixel of the reference (default: 4096; "
-                            "bench's full run 16384)")
-        p.add_argument("--no-progress", dest="progress", action="store_false",
-                       help="no progress bars")
+def _cache_args(p) -> None:
+    """--cache, --ref-spp and --no-progress (the commands that use references)."""
+    p.add_argument("--cache", type=Path, default=None, metavar="DIR",
+                   help="where references are cached (default: $MI_ELLIPSE_CACHE or "
+                        "cache/ in the repository)")
+    p.add_argument("--ref-spp", type=_positive_int, default=None, metavar="N",
+                   help="samples per pixel of the reference (default: 4096; "
+                        "bench's full run 16384)")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bars")
 
+
+def _add_render(sub) -> None:
+    """The ``render`` subcommand."""
     p = sub.add_parser("render", help="render a scene to EXR (linear) or PNG (sRGB)",
                        description="Render SCENE once and write OUT (.exr: linear float; "
                                    ".png: 8-bit sRGB).")
     p.add_argument("scene", type=Path, metavar="SCENE")
-    common(p)
+    _common_args(p)
     p.add_argument("--spp", type=_positive_int, default=None, metavar="N",
                    help="samples per pixel (default: the scene's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT",
                    help="output image, .exr or .png")
 
+
+def _add_compare(sub) -> None:
+    """The ``compare`` subcommand."""
     p = sub.add_parser("compare", help="filter types side by side with error maps",
                        description="Render SCENE with each filter type and Mitsuba's bitmap "
                                    "baselines; write compare.png, crops.png, errors.png, "
@@ -153,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "for Mitsuba (bitmap, path) is upgraded on the fly, as "
                                    "`mi-ellipse upgrade` would write it.")
     p.add_argument("scene", type=Path, metavar="SCENE")
-    common(p)
+    _common_args(p)
     p.add_argument("--filters", type=_filters, default=None, metavar="LIST",
                    help="comma-separated filter types (default: all the scene's texture "
                         f"supports: {','.join(ALL_FILTERS)} for ellipse_bitmap)")
@@ -173,8 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "Mitsuba's filters only (default: upgraded to ellipse_bitmap and "
                         "ellipse_path, as `mi-ellipse upgrade` writes it)")
     p.add_argument("-o", "--out", dest="out", type=Path, required=True, metavar="DIR")
-    cached(p)
+    _cache_args(p)
 
+
+def _add_upgrade(sub) -> None:
+    """The ``upgrade`` subcommand."""
     p = sub.add_parser("upgrade", help="rewrite a Mitsuba scene for ellipse_bitmap and "
                                        "ellipse_path",
                        description="Write IN.xml to OUT.xml with every bitmap texture (however "
@@ -190,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default of the filter_type parameter: "
                         f"{', '.join(ALL_FILTERS)} (default: ewa)")
 
+
+def _add_bench(sub) -> None:
+    """The ``bench`` subcommand."""
     p = sub.add_parser("bench", help="error vs render time of every method",
                        description="Benchmark error (RMSE, FLIP against cached references) "
                                    "against render time; write bench.json, bench.md and "
@@ -210,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", dest="scenes", type=Path, action="append", default=None,
                    metavar="SCENE", help="scene to benchmark (repeatable; default: "
                    "scenes/plane.xml with --quick, all four benchmark scenes otherwise)")
-    common(p)
+    _common_args(p)
     p.add_argument("--methods", default=None, metavar="LIST",
                    help="only these methods, e.g. bitmap:bilinear,ellipse_bitmap:ewa; "
                         "oiio:default is OpenImageIO's TextureSystem (run by default when the "
@@ -218,8 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-spp", type=_positive_int, default=None, metavar="N",
                    help="leave out spp counts above N (for trials)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR")
-    cached(p)
+    _cache_args(p)
 
+
+def _add_textures(sub) -> None:
+    """The ``textures`` subcommand."""
     p = sub.add_parser("textures", help="write the scenes' generated textures",
                        description="Write the generated test textures (checker, zoneplate).")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -227,6 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "scenes look)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
 
+
+def _add_maketx(sub) -> None:
+    """The ``maketx`` subcommand."""
     p = sub.add_parser("maketx", help="write a mip-mapped EXR texture (our pyramid)",
                        description="Read IN (any image Mitsuba reads), decode it to linear "
                                    "texels as ellipse_bitmap does, build its pyramid (exact "
@@ -244,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compression", default="zip", metavar="C",
                    help="OpenEXR compression: none, zip, zips, piz, ... (default: zip)")
 
+
+def _add_selftest(sub) -> None:
+    """The ``selftest`` subcommand."""
     p = sub.add_parser("selftest", help="randomized stability check of the filters",
                        description="Run the compact stability suite (mi_ellipse.bench.selftest): "
                                    "random and adversarial lookups in every filter type; "
@@ -253,6 +269,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variant", default=DEFAULT_VARIANT)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mi-ellipse",
+        description="Elliptical projection (EWA) texture filtering for Mitsuba 3: render, "
+                    "compare filters, benchmark accuracy against time.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    _add_render(sub)
+    _add_compare(sub)
+    _add_upgrade(sub)
+    _add_bench(sub)
+    _add_textures(sub)
+    _add_maketx(sub)
+    _add_selftest(sub)
     return parser
 
 

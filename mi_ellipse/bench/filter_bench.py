@@ -1,4 +1,4 @@
-"""Per-lookup cost and pyramid error of the filters (issue 3).
+"""Per-lookup cost and pyramid error of the filters.
 
     python -m mi_ellipse.bench.filter_bench [--lanes 1000000] [--runs 5] [--out docs/filter_bench.md]
 

@@ -1,4 +1,4 @@
-"""Benchmark of the ``ellipse_path`` integrator (issue 4).
+"""Benchmark of the ``ellipse_path`` integrator.
 
 Command lines (from the repository root)::
 

@@ -1,4 +1,4 @@
-"""What the analytic projection Jacobian buys (issue 7), on scenes/cylinder.xml.
+"""What the analytic projection Jacobian buys, on scenes/cylinder.xml.
 
     python -m mi_ellipse.bench.projection_bench [--ref-spp 2048] [--out docs/projection.md]
 

@@ -43,7 +43,7 @@ from typing import Dict, Mapping, Optional, Tuple
 import numpy as np
 
 from ..metrics import rmse
-from .scenes import SceneFile, load_scene, release_scenes, supersampled
+from .scenes import SceneFile, ensure_scene_textures, load_scene, release_scenes, supersampled
 
 __all__ = ["ReferenceSpec", "Reference", "get_reference", "box_downsample",
            "gaussian_downsample", "gaussian_kernel", "gaussian_name", "default_cache_dir", "BOX",
@@ -258,7 +258,6 @@ def get_reference(scene: SceneFile, params: Mapping[str, str] = {},
     Mitsuba's version and the texture files' contents.
     """
     import mitsuba as mi
-    from .textures import ensure_scene_textures
     from ..images import read_exr, write_exr
 
     ensure_scene_textures(scene)  # the key hashes the textures

@@ -24,11 +24,13 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from ..upgrade import rebase_filenames, upgrade_tree
+from .textures import write_missing
 
 __all__ = [
     "ELLIPSE_TEXTURE", "ELLIPSE_INTEGRATOR", "BUILTIN_FILTERS", "ELLIPSE_FILTERS",
     "SceneFile", "SceneError", "builtin_twin", "upgraded", "supersampled", "load_scene",
     "render_timed", "filter_times", "release_scenes", "plugins_available", "repo_scene",
+    "ensure_scene_textures",
 ]
 
 ELLIPSE_TEXTURE = "ellipse_bitmap"
@@ -297,6 +299,20 @@ def plugins_available(scene: SceneFile) -> List[str]:
     return missing
 
 
+def ensure_scene_textures(scene) -> List[Path]:
+    """Generate every missing texture that an XML scene refers to.
+
+    ``scene`` is a :class:`SceneFile` (or the path of one). A file name
+    (:meth:`SceneFile.filenames`: relative to the scene's folder, as Mitsuba
+    resolves them) that is missing and whose stem names one of
+    :data:`mi_ellipse.bench.textures.TEXTURES` is generated there. Other
+    missing files are left for Mitsuba to report. Returns the paths generated.
+    """
+    if not isinstance(scene, SceneFile):
+        scene = SceneFile.read(scene)
+    return write_missing(scene.filenames())
+
+
 def load_scene(scene: SceneFile, params: Mapping[str, str] = {}):
     """Load ``scene`` with ``params`` (validated) into Mitsuba; textures made if missing.
 
@@ -305,7 +321,6 @@ def load_scene(scene: SceneFile, params: Mapping[str, str] = {}):
     declares are passed.
     """
     import mitsuba as mi
-    from .textures import ensure_scene_textures
     ensure_scene_textures(scene)
     declared = scene.defaults
     kwargs = {k: str(v) for k, v in params.items() if k in declared}

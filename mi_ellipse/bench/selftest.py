@@ -1,4 +1,4 @@
-"""Numerical-stability self-test of ``ellipse_bitmap`` (issue 6).
+"""Numerical-stability self-test of ``ellipse_bitmap``.
 
 A compact, randomised version of ``tests/test_stability.py`` that needs no
 test framework, so any installation can check itself::

@@ -1,8 +1,9 @@
 """Test textures for the scenes in ``scenes/``, generated on demand.
 
-The scenes refer to ``../cache/textures/<name>.png``; :func:`ensure_scene_textures`
-(called by every ``mi-ellipse`` command before it loads a scene) writes the ones
-that are missing, and ``mi-ellipse textures`` writes them all. Nothing binary is
+The scenes refer to ``../cache/textures/<name>.png``;
+:func:`mi_ellipse.bench.scenes.ensure_scene_textures` (called by every
+``mi-ellipse`` command before it loads a scene) writes the ones that are missing
+(:func:`write_missing`), and ``mi-ellipse textures`` writes them all. Nothing binary is
 committed: each texture is a few lines of numpy below, and generation is
 deterministic, so a clean clone renders the same images.
 
@@ -18,7 +19,6 @@ Plain ``mitsuba`` (without ``mi-ellipse``) needs ``mi-ellipse textures`` once fi
 """
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional
 
@@ -27,7 +27,7 @@ import numpy as np
 from ..images import write_png
 
 __all__ = ["TEXTURES", "checker", "zoneplate", "write_texture", "write_textures",
-           "ensure_scene_textures", "default_texture_dir"]
+           "write_missing", "default_texture_dir"]
 
 
 def checker(size: int = 256, check: int = 16) -> np.ndarray:
@@ -106,23 +106,13 @@ def write_textures(out_dir: Optional[Path] = None, names: Optional[Iterable[str]
     return written
 
 
-
-
-def ensure_scene_textures(scene) -> List[Path]:
-    """Generate every missing texture that an XML scene refers to.
-
-    ``scene`` is a :class:`mi_ellipse.bench.scenes.SceneFile` (or the path of
-    one). A file name (``SceneFile.filenames``: relative to the scene's
-    folder, as Mitsuba resolves them) that is missing and whose stem names
-    one of :data:`TEXTURES` is generated there. Other missing files are left
-    for Mitsuba to report. Returns the paths generated.
-    """
-    from .scenes import SceneFile
-    if not isinstance(scene, SceneFile):
-        scene = SceneFile.read(scene)
+def write_missing(paths: Iterable[Path]) -> List[Path]:
+    """Generate each of ``paths`` that is missing and whose stem names one of
+    :data:`TEXTURES` (a ``.png``) there; other missing files are left alone.
+    Returns the paths generated."""
     made = []
-    for path in scene.filenames():
+    for path in paths:
+        path = Path(path)
         if not path.exists() and path.stem in TEXTURES and path.suffix.lower() == ".png":
             made.append(write_texture(path.stem, path))
     return made
-
