@@ -363,6 +363,17 @@ MUTATIONS = [
              "return L * dr.relative_grad(bsdf_val) * dr.relative_grad(J)",
              "return L * dr.relative_grad(bsdf_val)",
              ("tests/test_ad_depth.py",), "the BSDF sample's area Jacobian gradient dropped"),
+    Mutation("ad_emitter_direction_detached", "mi_ellipse/path/replay.py",
+             "ds_diff.d = dr.select(textured, ds_diff.d, dr.normalize(ds.p - si.p))",
+             "ds_diff.d = dr.select(textured, ds_diff.d, ds.d)",
+             ("tests/test_ad_depth.py",),
+             "the direction to an emitter sample does not follow the moving shading point"),
+    Mutation("ad_bsdf_direction_detached", "mi_ellipse/path/replay.py",
+             "wo_world = dr.replace_grad(ray_next.d, dr.select(\n"
+             "                si_next.is_valid(), dr.normalize(si_next.p - si.p), ray_next.d))",
+             "wo_world = ray_next.d",
+             ("tests/test_ad_depth.py",),
+             "the direction to the BSDF sample's next vertex does not follow the moving shading point"),
 
     # ---- a reviewer's fresh list (written from the code alone)
     Mutation('strata_fp_scale_axes_swapped', 'mi_ellipse/path/loop.py',
