@@ -70,3 +70,18 @@ def _collect_garbage():
     yield
     import gc
     gc.collect()
+
+
+@pytest.fixture
+def no_gc():
+    """Python's cyclic garbage collector off for the test, after one
+    collection: a collection while dr.freeze records would free JIT
+    variables inside the recording, which aborts the process (seen once the
+    suite had grown to leave cycles behind)."""
+    import gc
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()

@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 
 
+# (dr.freeze records in every test here: see conftest.no_gc.)
+pytestmark = pytest.mark.usefixtures("no_gc")
+
 def _scene(rfilter="box", n=3, spp=4):
     rng = np.random.default_rng(7)
     d = {"type": "scene",

@@ -596,6 +596,7 @@ def assert_frozen_render(scene, auto_opaque, n=5):
 @pytest.mark.parametrize("auto_opaque", [False, True])
 @pytest.mark.parametrize("bsdf", FROZEN_BSDFS)
 @pytest.mark.parametrize("config", RENDERED)
+@pytest.mark.usefixtures("no_gc")
 def test20_freeze_bsdf(variant_llvm_ad_rgb, files, config, bsdf, auto_opaque):
     """A Cornell box whose white BSDF is textured renders the same frozen
     (a second scene is loaded first, as in Mitsuba's test)."""
@@ -633,6 +634,7 @@ def isolated(check):
 @pytest.mark.parametrize("auto_opaque", [False, True])
 @pytest.mark.parametrize("bsdf", FROZEN_BSDFS)
 @pytest.mark.parametrize("config", FOOTPRINT_FREE)
+@pytest.mark.usefixtures("no_gc")
 def test21_freeze_bsdf_eval(variant_llvm_ad_rgb, files, config, bsdf, auto_opaque):
     """A textured BSDF evaluated inside a frozen function, as outside."""
     def evaluate(bsdf, uv):
@@ -666,6 +668,7 @@ def projector(config, files):
 
 @pytest.mark.parametrize("auto_opaque", [False, True])
 @pytest.mark.parametrize("config", RENDERED)
+@pytest.mark.usefixtures("no_gc")
 def test22_freeze_projector(variant_llvm_ad_rgb, files, config, auto_opaque):
     """A Cornell box lit by a projector of a texture renders the same frozen."""
     assert_frozen_render(cornell_box(emitter=projector(config, files)), auto_opaque)
@@ -673,6 +676,7 @@ def test22_freeze_projector(variant_llvm_ad_rgb, files, config, auto_opaque):
 
 @pytest.mark.parametrize("auto_opaque", [False, True])
 @pytest.mark.parametrize("config", FOOTPRINT_FREE)
+@pytest.mark.usefixtures("no_gc")
 def test23_freeze_projector_eval(variant_llvm_ad_rgb, files, config, auto_opaque):
     """The projector evaluated inside a frozen function, as outside."""
     def evaluate(emitter, uv):

@@ -9,6 +9,9 @@ import pytest
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "optimize_texture.py"
 
+# (dr.freeze records in every test here: see conftest.no_gc.)
+pytestmark = pytest.mark.usefixtures("no_gc")
+
 
 @pytest.fixture
 def example(variant_llvm_ad_rgb):
