@@ -23,8 +23,11 @@ sample only where no BSDF-sampled vertex follows the moving one, and in
 expectation otherwise. Those checks compare against the expectation, with
 bounds from the measured noise.
 """
+import gc
+
 import drjit as dr
 import mitsuba as mi
+
 import numpy as np
 import pytest
 
@@ -85,6 +88,16 @@ def _scene(depth):
         scene = _box(depth)
         _CACHE.update(depth=depth, scene=scene, weights=_weights(scene), fd={})
     return _CACHE["scene"], _CACHE["weights"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_scene():
+    """The cached scene released after this file: a scene left alive keeps
+    its emitters in every later scene's emitter dispatch, and a later
+    dr.freeze recording (tests/test_freeze.py) then aborted the process."""
+    yield
+    _CACHE.clear()
+    gc.collect()
 
 
 def _directions(params, depth):
