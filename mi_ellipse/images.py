@@ -4,6 +4,7 @@ Images are numpy float32 arrays (height, width, 3) of linear radiance.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Dict, Mapping, Optional, Tuple
 
@@ -38,7 +39,8 @@ def write_exr(path: Path, layers: Mapping[str, np.ndarray],
     for k, v in (metadata or {}).items():
         header[str(k)] = str(v)
     channels = {name: np.ascontiguousarray(a, dtype=np.float32) for name, a in layers.items()}
-    tmp = path.with_name(f".{path.stem}.tmp.exr")
+    # (A name of this process: two writers of the same file never share one.)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.exr")
     with OpenEXR.File(header, channels) as f:
         f.write(str(tmp))
     tmp.replace(path)

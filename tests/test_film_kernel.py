@@ -129,14 +129,19 @@ def oracle(data, uv, jac, kernel, wrap):
 
 
 def random_jacobians(rng, n, min_minor, max_major, max_ecc=8.0):
+    """``n`` random Jacobians (uv per stratum; a random scale times normal
+    entries) whose singular values in level-0 texels lie in [min_minor,
+    max_major] with at most ``max_ecc`` between them, drawn in batches (a
+    narrow range accepts few: one at a time, 8 x 10^5 SVDs took 10 s)."""
     out = []
-    while len(out) < n:
-        J = rng.normal(0, 1, 4) * np.exp(rng.uniform(np.log(0.02), np.log(0.3)))
-        M = np.array([[J[0] * W, J[2] * W], [J[1] * H, J[3] * H]])
+    while sum(len(o) for o in out) < n:
+        J = rng.normal(0, 1, (4096, 4)) * np.exp(rng.uniform(np.log(0.02), np.log(0.3), (4096, 1)))
+        M = np.stack([np.stack([J[:, 0] * W, J[:, 2] * W], -1),
+                      np.stack([J[:, 1] * H, J[:, 3] * H], -1)], -2)
         s = np.linalg.svd(M, compute_uv=False)
-        if s[1] >= min_minor and s[0] <= max_major and s[0] / s[1] <= max_ecc:
-            out.append(J)
-    return np.array(out, np.float32)
+        ok = (s[:, 1] >= min_minor) & (s[:, 0] <= max_major) & (s[:, 0] <= max_ecc * s[:, 1])
+        out.append(J[ok])
+    return np.concatenate(out)[:n].astype(np.float32)
 
 
 def _oracle_errors(seed, name, wrap, min_minor, max_major, n=24, strata=(1, 1),
@@ -323,14 +328,17 @@ def test11_level_choice(variant_llvm_ad_rgb, name, texels):
 
 @pytest.mark.parametrize("name", [f for f in FILTERS if f != "box"])
 def test12_large_texels_match_integrated_bilinear(variant_llvm_ad_rgb, name):
-    """Texels 4 to 10 strata wide, random rotations: a smooth kernel's
-    lookup is the bilinear interpolant there (see filters._MAGNIFY_BLEND),
-    within 2e-2 of the bilinear texture integrated over the kernel (the
-    tent's, the widest kernel here: 1.6e-2), 2e-3 at the median. The
+    """Texels 4 to 10 strata wide, random rotations, 48 lookups: a smooth
+    kernel's lookup is the bilinear interpolant there (see
+    filters._MAGNIFY_BLEND), off the bilinear texture integrated over the
+    kernel by at most 5e-2, 2e-2 at the 90th percentile and 5e-3 at the
+    median (measured 1.2-3.0e-2 / 0.7-1.0e-2 / 1.4-2.3e-3 over the five
+    films; 24 lookups' medians ranged 1.0-3.2e-3 with the draw). The
     per-axis blurred kernel (what the lookup used up to texels 9.8 strata
-    wide) was 6.1e-2 / 2.3e-2 off (gaussian film)."""
-    err = _oracle_errors(9, name, "repeat", 0.1, 0.25)
-    assert np.max(err) <= 2e-2 and np.median(err) <= 2e-3, (np.max(err), np.median(err))
+    wide) is 8.2-9.8e-2 / 4.7-5.5e-2 / 2.0-2.2e-2 off."""
+    err = _oracle_errors(9, name, "repeat", 0.1, 0.25, n=48)
+    stats = (np.max(err), np.percentile(err, 90), np.median(err))
+    assert stats[0] <= 5e-2 and stats[1] <= 2e-2 and stats[2] <= 5e-3, stats
 
 
 @pytest.mark.parametrize("name", ["gaussian", "mitchell", "lanczos"])

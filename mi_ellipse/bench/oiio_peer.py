@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import os
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -145,7 +146,7 @@ def make_texture(texels: np.ndarray, cache_dir: Path) -> Path:
     if out.is_file():
         return out
     src = write_exr(folder / f"src-{key}.exr", {"RGB": rgb})
-    tmp = folder / f".tex-{key}.tmp.exr"
+    tmp = folder / f".tex-{key}.{os.getpid()}.tmp.exr"  # (this process's own name)
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, str(src), str(tmp),
                                           oiio.ImageSpec()):
         raise RuntimeError(f"oiio:default: make_texture failed: {oiio.geterror()}")

@@ -19,6 +19,7 @@ Plain ``mitsuba`` (without ``mi-ellipse``) needs ``mi-ellipse textures`` once fi
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional
 
@@ -83,8 +84,9 @@ def write_texture(name: str, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = TEXTURES[name]()
-    # Written through a temporary name so a concurrent reader never sees half a file.
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    # Written through a temporary name of this process: a concurrent reader
+    # never sees half a file, and two writers never share one.
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
     write_png(tmp, data)  # (uint8 sRGB, written as it is)
     tmp.replace(path)
     return path
