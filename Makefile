@@ -19,8 +19,10 @@ demo: setup
 	$(VENV)/bin/mi-ellipse compare scenes/plane.xml -o out
 	@echo "Open out/compare.png (side by side), out/crops.png (horizon), out/errors.png; numbers in out/compare.md"
 
+# A worker per core (two in CI), a test file each at a time (a file's tests share
+# their scenes); numpy's small solves single-threaded beside them.
 test: setup
-	$(PY) -m pytest -q tests
+	OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q -n auto --dist loadfile tests
 
 bench-quick: setup
 	$(VENV)/bin/mi-ellipse bench --quick --out out/bench

@@ -21,7 +21,7 @@ setup(
         "tqdm>=4.60",             # progress bars for long renders
     ],
     extras_require={
-        "test": ["pytest>=7", "hypothesis>=6"],  # test runner, property tests
+        "test": ["pytest>=7", "pytest-xdist>=3", "hypothesis>=6"],  # runner, its workers, property tests
         # OpenImageIO's TextureSystem as a benchmark peer (oiio:default), maketx interop
         "oiio": ["openimageio>=3.2"],
     },

@@ -2,6 +2,7 @@
 parity of nearest/bilinear with bitmap, the pyramid, and every error path."""
 import zlib
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -89,14 +90,16 @@ def test02_register_is_idempotent_and_follows_variant(images):
 @pytest.mark.parametrize("filter_type", ["nearest", "bilinear"])
 @pytest.mark.parametrize("wrap_mode", WRAPS)
 def test03_parity_with_bitmap(variants_rgb, images, image, filter_type, wrap_mode):
-    """>= 1e4 random uv inside and far outside [0, 1], with a rotating and
-    scaling to_uv: the README's few ulp (see _assert_parity)."""
+    """1e4 random uv inside and far outside [0, 1] (2e3 in scalar variants,
+    evaluated one at a time), with a rotating and scaling to_uv: the
+    README's few ulp (see _assert_parity)."""
     # (crc32, not hash(): Python salts string hashes per process)
     rng = np.random.default_rng(zlib.crc32(f"{image} {filter_type} {wrap_mode}".encode()))
     to_uv = mi.ScalarTransform4f().rotate([0, 0, 1], 33).scale([2.5, 1.5, 1])
     kw = dict(filename=images[image], filter_type=filter_type, wrap_mode=wrap_mode, to_uv=to_uv)
     a, b = _pair(**kw)
-    uv = np.concatenate([rng.uniform(0, 1, (5000, 2)), rng.uniform(-40, 40, (5000, 2))])
+    half = 5000 if dr.is_jit_v(mi.Float) else 1000
+    uv = np.concatenate([rng.uniform(0, 1, (half, 2)), rng.uniform(-40, 40, (half, 2))])
     for method in ["eval", "eval_1"] + (["eval_3"] if "rgb" in image else []):
         va, vb = evaluate(a, uv, method=method), evaluate(b, uv, method=method)
         assert np.all(np.isfinite(vb))
