@@ -55,7 +55,7 @@ class Upgraded(NamedTuple):
 
 
 def _filter_types():
-    from .plugins.ellipse_bitmap import FILTER_TYPES
+    from .filters import FILTER_TYPES
     return FILTER_TYPES
 
 

@@ -13,13 +13,12 @@ import numpy as np
 from mi_ellipse import emitter_sampling
 from mi_ellipse.ellipse import (ellipse_axes, footprint, known_zero, logical_not, texel_map,
                                 uv_partials, with_stand_in)
-from mi_ellipse.filters import WRAP_MODES, Lookups
+from mi_ellipse.filters import FILTER_TYPES, WRAP_MODES, Lookups
 from mi_ellipse.mipmap_exr import texture_levels
 from mi_ellipse.projection import PROJECTIONS, position_partials, project
 from mi_ellipse.pyramid import LUMINANCE, Pyramid, load_texels, pack_levels_jit
 from mi_ellipse.registry import choice, per_variant
 
-FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
 #: ``ewa``'s screen-space kernels: the one the integrator reports for its
 #: film (``film``), or mental ray's Gaussian circle (``gaussian``).
 KERNELS = ("film", "gaussian")

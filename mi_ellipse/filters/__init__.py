@@ -25,7 +25,7 @@ import drjit as dr
 from ..ellipse import logical_not as _not
 from .anisotropic import AnisotropicLookup
 from .bilinear import BilinearLookups
-from .common import WRAP_MODES, blend, exp2_clamped  # noqa: F401  (the package's API)
+from .common import FILTER_TYPES, WRAP_MODES, blend, exp2_clamped  # noqa: F401  (the API)
 from .ewa import EwaLookup
 from .film import FilmLookup
 from .film_level import FilmLevel

@@ -1,4 +1,4 @@
-"""Small pieces every lookup uses: the wrap modes, a cheap exp2, the blend
+"""Small pieces every lookup uses: the filter types and wrap modes, a cheap exp2, the blend
 that is exact where its ends agree, and the loop-hint constant."""
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+FILTER_TYPES = ("nearest", "bilinear", "trilinear", "anisotropic", "ewa")
 WRAP_MODES = ("repeat", "mirror", "clamp")
 
 # Beyond this |uv| a repeat/mirror coordinate is reduced by whole periods
