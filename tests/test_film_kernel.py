@@ -109,19 +109,27 @@ def _bilinear(data, x, y, wrap):
             + (1 - fx) * fy * g(x0, y0 + 1) + fx * fy * g(x0 + 1, y0 + 1))
 
 
+def kernel_grid(jac, w, h, kernel, least, per_texel):
+    """Sub-samples of the kernel's support: a grid of screen offsets
+    (strata), at least ``least`` a stratum and ``per_texel`` a texel of a
+    ``w`` x ``h`` level along each axis. Returns their unblurred kernel
+    weights and their offsets mapped to the level's texels by ``jac``."""
+    kx, ky = kernel.tables
+    J = np.array([[jac[0] * w, jac[2] * w], [jac[1] * h, jac[3] * h]])
+    per = int(max(least, per_texel * np.abs(J).sum(0).max()))
+    sx = (np.arange(-kx.support * per, kx.support * per) + 0.5) / per
+    sy = (np.arange(-ky.support * per, ky.support * per) + 0.5) / per
+    SX, SY = np.meshgrid(sx, sy)
+    wts = kx.eval(SX.ravel()) * ky.eval(SY.ravel())
+    return wts, J @ np.stack([SX.ravel(), SY.ravel()])
+
+
 def oracle(data, uv, jac, kernel, wrap):
     """The bilinear texture integrated over the kernel: sub-samples on a
     dense grid of screen offsets (strata; at most 1/6 texel apart), mapped
     by the same linear map, weighted by the unblurred kernel."""
     h, w = data.shape[:2]
-    kx, ky = kernel.tables
-    J = np.array([[jac[0] * w, jac[2] * w], [jac[1] * h, jac[3] * h]])
-    per_stratum = int(max(48, 6 * np.abs(J).sum(0).max()))
-    sx = (np.arange(-kx.support * per_stratum, kx.support * per_stratum) + 0.5) / per_stratum
-    sy = (np.arange(-ky.support * per_stratum, ky.support * per_stratum) + 0.5) / per_stratum
-    SX, SY = np.meshgrid(sx, sy)
-    wts = (kx.eval(SX.ravel()) * ky.eval(SY.ravel()))
-    pts = J @ np.stack([SX.ravel(), SY.ravel()])
+    wts, pts = kernel_grid(jac, w, h, kernel, 48, 6)
     x = uv[0] * w - 0.5 + pts[0]
     y = uv[1] * h - 0.5 + pts[1]
     vals = _bilinear(data.astype(np.float64), x, y, wrap)

@@ -23,21 +23,10 @@ import pytest
 
 from mi_ellipse import film_kernel as fk
 from oracles import wrap_index
+from test_film_renders import _scene as film_scene
+from test_projection import numpy_projection
 
 H, W = 40, 56
-
-
-def project(kind, q):
-    """The documented projections of local points q (..., 3), float64:
-    planar uv = (x, y); cylinder u = 1/2 + atan2(y, x) / 2 pi, v = z;
-    spherical u as the cylinder, v = polar angle from +z / pi."""
-    x, y, z = q[..., 0], q[..., 1], q[..., 2]
-    if kind == "planar":
-        return np.stack([x, y], -1)
-    u = 0.5 + np.arctan2(y, x) / (2 * np.pi)
-    if kind == "cylinder":
-        return np.stack([u, z], -1)
-    return np.stack([u, np.arctan2(np.hypot(x, y), z) / np.pi], -1)
 
 
 def _bilinear(data, x, y):
@@ -67,7 +56,7 @@ class Case:
     def texel(self, p):
         """Texel coordinates (..., 2) (centres at integers) of world p."""
         q = p @ self.inv[:3, :3].T + self.inv[:3, 3]
-        uv = project(self.kind, q) @ self.A.T + self.b
+        uv = numpy_projection(self.kind, q) @ self.A.T + self.b
         return np.stack([uv[..., 0] * W - 0.5, uv[..., 1] * H - 0.5], -1)
 
     def jacobian(self, p, h=1e-6):
@@ -234,22 +223,10 @@ def render_cases():
 
 
 def render_scene(case, rfilter, spp, **tex):
-    T = mi.ScalarTransform4f
-    return mi.load_dict({
-        "type": "scene",
-        "integrator": {"type": "ellipse_path", "max_depth": 1},
-        "sensor": {"type": "orthographic",
-                   "to_world": T().look_at(origin=[0.03, 0.02, 2], target=[0.03, 0.02, 0],
-                                           up=[0, 1, 0]) @ T().scale([0.5, 0.5, 1]),
-                   "sampler": {"type": "independent", "sample_count": spp},
-                   "film": {"type": "hdrfilm", "width": RES[0], "height": RES[1],
-                            "pixel_format": "rgb", "rfilter": {"type": rfilter}}},
-        "plane": {"type": "rectangle",
-                  "emitter": {"type": "area", "radiance": {
-                      "type": "ellipse_bitmap", "data": mi.TensorXf(_DATA), "raw": True,
-                      "filter_type": "ewa", "max_minor_texels": 1e4,
-                      "projection": case.kind, "projection_transform": case.placement,
-                      "to_uv": case.to_uv, **tex}}}})
+    """test_film_renders' orthographic view of its emissive plane, the
+    texture projected as ``case``."""
+    return film_scene(rfilter, _DATA, spp, projection=case.kind,
+                      projection_transform=case.placement, to_uv=case.to_uv, **tex)
 
 
 def film_reference(scene, case, rfilter, sub=16):

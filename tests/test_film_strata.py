@@ -24,7 +24,7 @@ import pytest
 from mi_ellipse import film_kernel as fk
 from mi_ellipse import filters
 from lookup_utils import evaluate, footprint_info
-from test_film_kernel import _oracle_errors, _texture, oracle
+from test_film_kernel import _oracle_errors, _texture, kernel_grid, oracle
 
 SMOOTH = ("gaussian", "tent", "mitchell", "lanczos")
 # Non-square strata per film whose y kernel is longer than its x kernel (in
@@ -359,14 +359,7 @@ def _box_oracle(level, uv, jac, kernel):
     mapped to the level's texels by the same linear map, each taking the
     value of the texel it falls in."""
     h, w = level.shape[:2]
-    kx, ky = kernel.tables
-    J = np.array([[jac[0] * w, jac[2] * w], [jac[1] * h, jac[3] * h]])
-    per = int(max(32, 12 * np.abs(J).sum(0).max()))
-    sx = (np.arange(-kx.support * per, kx.support * per) + 0.5) / per
-    sy = (np.arange(-ky.support * per, ky.support * per) + 0.5) / per
-    SX, SY = np.meshgrid(sx, sy)
-    wts = kx.eval(SX.ravel()) * ky.eval(SY.ravel())
-    pts = J @ np.stack([SX.ravel(), SY.ravel()])
+    wts, pts = kernel_grid(jac, w, h, kernel, 32, 12)
     i = np.floor(uv[0] * w + pts[0]).astype(np.int64) % w
     j = np.floor(uv[1] * h + pts[1]).astype(np.int64) % h
     return (wts[:, None] * level[j, i]).sum(0) / wts.sum()
