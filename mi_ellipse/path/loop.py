@@ -2,6 +2,8 @@
 same loop replayed with gradients (the differential phases)."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import drjit as dr
 import mitsuba as mi
 
@@ -13,14 +15,6 @@ def _mis_weight(pdf_a, pdf_b):
     a2, b2 = dr.square(pdf_a), dr.square(pdf_b)
     w = a2 * dr.rcp(a2 + b2)   # rcp: no ZeroDivisionError in scalar variants
     return dr.detach(dr.select(dr.isfinite(w), w, 0.0))
-
-
-class _Path:
-    """What a path loop knows before it starts (Python values and the
-    camera approximation): passed to the helpers of its body."""
-
-    def __init__(self, **values):
-        self.__dict__.update(values)
 
 
 class PathLoop:
@@ -80,7 +74,8 @@ class PathLoop:
         2021, as Mitsuba's ``prb``): the same samples again, each vertex's
         contribution re-evaluated with gradients and propagated at once,
         ``result`` holding the radiance still to come (the primal minus what
-        is already replayed)."""
+        is already replayed). The helpers of its body get ``c``: what the
+        loop knows before it starts (Python values, the camera approximation)."""
         aov_count = len(self.aov_names())
         primal = mode is None or mode == dr.ADMode.Primal
         adjoint = not primal
@@ -118,9 +113,9 @@ class PathLoop:
 
         pi = self._first_hit(scene, ray, active)
 
-        c = _Path(primal=primal, adjoint=adjoint, mode=mode, diff=diff, jit=jit,
-                  ray_flags=ray_flags, fp_scale=fp_scale, cam=cam if rough_camera else None,
-                  aovs_on=aovs_on, aov_pairs=aov_pairs, bsdf_ctx=bsdf_ctx)
+        c = SimpleNamespace(primal=primal, adjoint=adjoint, mode=mode, diff=diff, jit=jit,
+                            ray_flags=ray_flags, fp_scale=fp_scale, bsdf_ctx=bsdf_ctx,
+                            aovs_on=aovs_on, aov_pairs=aov_pairs, cam=cam if rough_camera else None)
         if dr.hint(self.max_depth == 1, mode="scalar"):
             result, valid_ray, aov, aov_done, δ_out = self._one_vertex(
                 scene, ray, pi, active, fp, prev_si, throughput, result, valid_ray, aov, aov_done,
@@ -216,7 +211,8 @@ class PathLoop:
 
     def _replayed(self, δL, δ_out, terms, c):
         """A vertex's replayed contributions ``terms`` (with gradients)
-        propagated: returns the forward tangent so far."""
+        propagated: returns the forward tangent so far. (Summed here, with
+        gradients resumed: a sum made by the caller would be detached.)"""
         with dr.resume_grad():
             L = terms[0]
             for term in terms[1:]:
@@ -283,7 +279,7 @@ class PathLoop:
         does in its one iteration; as loop state the path state would be
         loop-invariant, and Dr.Jit traces such a body twice, the texture
         lookups with it: ~1 ms per render with EWA). ``c``: the path's
-        constants (:class:`_Path`). Returns (result, valid_ray, aov,
+        constants (see :meth:`_sample_loop`). Returns (result, valid_ray, aov,
         aov_done, δ_out)."""
         with dr.resume_grad(when=c.adjoint):
             si = pi.compute_surface_interaction(ray, c.ray_flags, active)
