@@ -1,7 +1,7 @@
 """What the film-matched kernel costs at about a megapixel.
 
     python scripts/film_cost.py [--res 1024] [--runs 5] [--scenes plane,zoneplate,tunnel,mirror]
-                                [--films box,gaussian] [--out docs/film_cost.md]
+                                [--films box,gaussian] [--out docs/film_cost.md] [--texels]
 
 For every bench scene and film: the render time at ``res`` x 3/4 ``res``, 1 spp,
 of ``ellipse_bitmap`` ``ewa`` (``kernel=film``) with ``ellipse_path`` against
@@ -10,6 +10,9 @@ user switches from. One scene loaded at a time (every loaded scene's emitters
 join the emitter dispatch), a warm-up render each, then the median of
 ``runs``; the two alternate ``rounds`` times so that a slow spell of the shared
 machine hits both. The accuracy of the same renders is ``mi-ellipse bench``'s.
+With ``--texels``: also the texels a lookup reads (mean and 99th percentile
+over the pixels, the first footprint lookup of each, from ``ellipse_path``'s
+``footprint_aovs``), a column of the table.
 """
 from __future__ import annotations
 
@@ -39,6 +42,21 @@ def _times(scene_file, params, runs):
     return out[1:]  # after the warm-up render
 
 
+def _texels(scene_file, params):
+    """Mean and 99th percentile of the texels the first footprint lookup of
+    a pixel reads (pixels with one), at 1 spp."""
+    import numpy as np
+    sc = scenes.load_scene(scene_file, params)
+    depth = sc.integrator().max_depth
+    integrator = mi.load_dict({"type": "ellipse_path", "footprint_aovs": True,
+                               "max_depth": -1 if depth == 0xFFFFFFFF else int(depth)})
+    count = np.array(mi.render(sc, integrator=integrator, spp=1))[..., -1]
+    del sc, integrator
+    scenes.release_scenes()
+    count = count[count > 0]
+    return float(count.mean()), float(np.percentile(count, 99))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", type=int, default=1024)
@@ -47,14 +65,18 @@ def main(argv=None):
     ap.add_argument("--scenes", default="plane,zoneplate,tunnel,mirror")
     ap.add_argument("--films", default="box,gaussian")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--texels", action="store_true",
+                    help="also the texels a lookup reads (mean, 99th percentile)")
     args = ap.parse_args(argv)
     res = {"res": str(args.res), "res_y": str(args.res * 3 // 4)}
     lines = [f"# Film kernel cost: {args.res}x{args.res * 3 // 4}, 1 spp, `llvm_ad_rgb`", "",
-             f"Command: `python scripts/film_cost.py --res {args.res} --runs {args.runs}`. "
+             f"Command: `python scripts/film_cost.py --res {args.res} --runs {args.runs} "
+             f"--rounds {args.rounds}{' --texels' if args.texels else ''}`. "
              f"Median of {args.runs} renders after a warm-up, {args.rounds} alternating "
              "rounds, one scene loaded at a time.", "",
-             "| scene | film | ewa (film kernel) + ellipse_path | path + bitmap bilinear | ratio |",
-             "|---|---|---|---|---|"]
+             "| scene | film | ewa (film kernel) + ellipse_path | path + bitmap bilinear | ratio |"
+             + (" texels a lookup (mean, p99) |" if args.texels else ""),
+             "|---|---|---|---|---|" + ("---|" if args.texels else "")]
     print("\n".join(lines), flush=True)
     for name in args.scenes.split(","):
         sf = scenes.SceneFile.read(scenes.repo_scene(f"{name}.xml"))
@@ -68,6 +90,9 @@ def main(argv=None):
             a, b = statistics.median(ours), statistics.median(theirs)
             lines.append(f"| {name} | {film} | {a * 1e3:.0f} ms | {b * 1e3:.0f} ms | "
                          f"{a / b:.2f}× |")
+            if args.texels:
+                mean, p99 = _texels(sf, {**p, "filter_type": "ewa"})
+                lines[-1] += f" {mean:.1f}, {p99:.0f} |"
             print(lines[-1], flush=True)
     if args.out:
         Path(args.out).write_text("\n".join(lines) + "\n")

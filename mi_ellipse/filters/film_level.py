@@ -86,17 +86,18 @@ class FilmLevel:
             indices = indices_of(s, t)
             ds = s - cs
             px, py = dr.fma(msx, ds, mtx * dt), dr.fma(msy, ds, mty * dt)
+            left = s_end - s
             for k in range(_FILM_UNROLL):
                 if k:
                     px, py = px + msx, py + msy
-                inside = s + float(k) <= s_end
+                inside = left >= float(k)
                 (wx, dx), (wy, dy) = pair_x(px), pair_y(py)
                 w = dr.fma(cov * dx, dy, wx * wy)
                 if positive:
                     w = dr.maximum(w, 0.0)
                 w = dr.select(inside, w, 0.0)
                 texel = self.gather_index(indices[k], inside & (w != 0.0))
-                acc = dr.fma(texel - ref, w, acc)
+                acc = dr.fma(texel, w, acc)
                 wsum = wsum + w
                 if count:
                     count = (count[0] + dr.select(inside, 1, 0),)
@@ -104,6 +105,12 @@ class FilmLevel:
 
         acc, wsum, count = self.span_loop(span, t_start, t_end, _FILM_UNROLL, visit,
                                           "film_texels", active)
+        # The texels' weighted sum less the reference's, once, instead of a
+        # difference a texel (and the slot test one compare): measured at
+        # 1024x768, gaussian film, interleaved in one process, against path +
+        # bitmap, tunnel 3.00x -> 2.86x, plane 1.80x -> 1.66x, mirror 1.95x ->
+        # 1.92x, images within 1.2e-6.
+        acc = acc - ref * wsum
         return ref, acc, wsum, count
 
     def _film_maps(self, fwd, inv, lvl, table, kernel):
@@ -237,36 +244,32 @@ class FilmLevel:
 
         def interval_of(ms, mt, r):
             # ds with |ms ds + mt dt| <= r: [slope dt - half, slope dt + half],
-            # or, if ms ~ 0, all of the line or none of it.
+            # or, if ms ~ 0, all of the line: the strip then bounds dt alone,
+            # and every line from t_start to t_end (the support's bounding
+            # box, which lies inside every strip) meets it. (A line's span
+            # is then four pairs of affine bounds, no tests.)
             flat = dr.abs(ms) * es <= 1e-6 * r
             inv_ms = dr.rcp(dr.select(flat, 1.0, ms))
-            slope, half = -mt * inv_ms, r * dr.abs(inv_ms)
-
-            def interval(dt):
-                hit = dr.abs(mt * dt) <= r
-                mid = slope * dt
-                lo = dr.select(flat, dr.select(hit, -es, 1.0), mid - half)
-                hi = dr.select(flat, dr.select(hit, es, -1.0), mid + half)
-                return lo, hi
-            return interval
+            return (dr.select(flat, 0.0, -mt * inv_ms),
+                    dr.select(flat, es, r * dr.abs(inv_ms)))
 
         # The support: |s_x| <= rx, |s_y| <= ry (the square of the two
         # reaches), less its corners, |s_x / rx +- s_y / ry| <= kernel.corner
         # (film_kernel.CORNER_TOLERANCE): four strips in texel space.
-        intervals = (interval_of(msx, mtx, rx), interval_of(msy, mty, ry))
+        intervals = [interval_of(msx, mtx, rx), interval_of(msy, mty, ry)]
         if corner < 2.0:
             inv_rx, inv_ry = dr.rcp(rx), dr.rcp(ry)
-            intervals += (interval_of(dr.fma(msx, inv_rx, msy * inv_ry),
+            intervals += [interval_of(dr.fma(msx, inv_rx, msy * inv_ry),
                                       dr.fma(mtx, inv_rx, mty * inv_ry), corner),
                           interval_of(dr.fma(msx, inv_rx, -msy * inv_ry),
-                                      dr.fma(mtx, inv_rx, -mty * inv_ry), corner))
+                                      dr.fma(mtx, inv_rx, -mty * inv_ry), corner)]
 
         def span(t):
             dt = t - ct
             lo, hi = -es, es
-            for interval in intervals:
-                a, b = interval(dt)
-                lo, hi = dr.maximum(lo, a), dr.minimum(hi, b)
+            for slope, half in intervals:
+                mid = slope * dt
+                lo, hi = dr.maximum(lo, mid - half), dr.minimum(hi, mid + half)
             return dr.ceil(cs + lo), dr.floor(cs + hi)
 
         t_start = dr.ceil(ct - et)
