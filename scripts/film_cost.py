@@ -12,7 +12,9 @@ join the emitter dispatch), a warm-up render each, then the median of
 machine hits both. The accuracy of the same renders is ``mi-ellipse bench``'s.
 With ``--texels``: also the texels a lookup reads (mean and 99th percentile
 over the pixels, the first footprint lookup of each, from ``ellipse_path``'s
-``footprint_aovs``), a column of the table.
+``footprint_aovs``; an AOV is reconstructed by the film, so with a gaussian
+film each pixel's count is a weighted mean of its neighbours'), a column of
+the table.
 """
 from __future__ import annotations
 
