@@ -97,7 +97,7 @@ class FilmLevel:
                     w = dr.maximum(w, 0.0)
                 w = dr.select(inside, w, 0.0)
                 texel = self.gather_index(indices[k], inside & (w != 0.0))
-                acc = dr.fma(texel, w, acc)
+                acc = dr.fma(texel - ref, w, acc)
                 wsum = wsum + w
                 if count:
                     count = (count[0] + dr.select(inside, 1, 0),)
@@ -105,12 +105,6 @@ class FilmLevel:
 
         acc, wsum, count = self.span_loop(span, t_start, t_end, _FILM_UNROLL, visit,
                                           "film_texels", active)
-        # The texels' weighted sum less the reference's, once, instead of a
-        # difference a texel (and the slot test one compare): measured at
-        # 1024x768, gaussian film, interleaved in one process, against path +
-        # bitmap, tunnel 3.00x -> 2.86x, plane 1.80x -> 1.66x, mirror 1.95x ->
-        # 1.92x, images within 1.2e-6.
-        acc = acc - ref * wsum
         return ref, acc, wsum, count
 
     def _film_maps(self, fwd, inv, lvl, table, kernel):
