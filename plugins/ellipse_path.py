@@ -13,7 +13,7 @@ from mi_ellipse.path.footprints import Footprints
 from mi_ellipse.path.loop import PathLoop
 from mi_ellipse.path.render import Rendering
 from mi_ellipse.path.replay import PathReplay
-from mi_ellipse.path.scene import _Held, _scene_textures, footprint_textures  # noqa: F401 (API)
+from mi_ellipse.path.scene import _Held, _scene_textures
 from mi_ellipse.path.strata import Strata
 from mi_ellipse.registry import choice, per_variant
 

@@ -25,7 +25,7 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     import mi_ellipse
     mi_ellipse.register()
-    from mi_ellipse.plugins.ellipse_path import footprint_textures
+    from mi_ellipse.path.scene import footprint_textures
     from mi_ellipse.bench.scenes import SceneFile, filter_times, load_scene, release_scenes
 
     sf = SceneFile.read(ROOT / "scenes" / "plane.xml")

@@ -35,7 +35,7 @@ def main(argv=None):
     import mi_ellipse
     mi_ellipse.register()
     from mi_ellipse import metrics
-    from mi_ellipse.plugins.ellipse_path import footprint_textures
+    from mi_ellipse.path.scene import footprint_textures
     from mi_ellipse.bench.reference import get_reference, BOX
     from mi_ellipse.bench.scenes import SceneFile, ensure_scene_textures, load_scene
 

@@ -399,7 +399,7 @@ def test11_gating(llvm, needs, mode, traced):
 
 
 def test12_gate_walks_the_scene_graph(llvm):
-    from mi_ellipse.plugins.ellipse_path import footprint_textures
+    from mi_ellipse.path.scene import footprint_textures
     scene = _gate_scene(True, "auto")
     found = footprint_textures(scene)
     assert len(found) == 1

@@ -248,7 +248,7 @@ def texture_only_mask(scene: SceneFile, params: Mapping[str, str], margin: float
     footprint texture: there one ray cannot resolve a silhouette, and the
     error is the texture filter's. (H, W) bool."""
     import mitsuba as mi
-    from ..plugins.ellipse_path import footprint_textures
+    from ..path.scene import footprint_textures
     sc = load_scene(scene, params)
     shapes = [sh for _, shs in footprint_textures(sc) for sh in shs]
     sensor = sc.sensors()[0]

@@ -48,7 +48,7 @@ def _lookup_cost(sf, params, lanes, runs):
     import drjit as dr
     import mitsuba as mi
     from .filter_bench import median_eval_time, primary_hits
-    from ..plugins.ellipse_path import footprint_textures
+    from ..path.scene import footprint_textures
     from .scenes import load_scene
     scene = load_scene(sf, params)
     si = primary_hits(scene)

@@ -241,7 +241,7 @@ class FilmLevel:
             # or, if ms ~ 0, all of the line: the strip then bounds dt alone,
             # and every line from t_start to t_end (the support's bounding
             # box, which lies inside every strip) meets it. (A line's span
-            # is then four pairs of affine bounds, no tests.)
+            # is then a pair of affine bounds a strip, no tests.)
             flat = dr.abs(ms) * es <= 1e-6 * r
             inv_ms = dr.rcp(dr.select(flat, 1.0, ms))
             return (dr.select(flat, 0.0, -mt * inv_ms),
