@@ -24,6 +24,14 @@ def to_png8(img: np.ndarray) -> np.ndarray:
     return np.round(linear_to_srgb(img) * 255).astype(np.uint8)
 
 
+def temporary_name(path: Path) -> Path:
+    """A hidden name beside ``path`` for writing it (then ``replace`` onto
+    it): a reader never sees half a file, and the process id in it keeps two
+    writers of the same file (parallel test workers) off each other's."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+
+
 def write_exr(path: Path, layers: Mapping[str, np.ndarray],
               metadata: Optional[Mapping[str, str]] = None) -> Path:
     """Write float32 layers (name → (H, W, 3)) to one ZIP-compressed EXR.
@@ -39,8 +47,7 @@ def write_exr(path: Path, layers: Mapping[str, np.ndarray],
     for k, v in (metadata or {}).items():
         header[str(k)] = str(v)
     channels = {name: np.ascontiguousarray(a, dtype=np.float32) for name, a in layers.items()}
-    # (A name of this process: two writers of the same file never share one.)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.exr")
+    tmp = temporary_name(path.with_suffix(".exr"))
     with OpenEXR.File(header, channels) as f:
         f.write(str(tmp))
     tmp.replace(path)

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import os
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -136,7 +135,7 @@ def make_texture(texels: np.ndarray, cache_dir: Path) -> Path:
     """A mip-mapped texture made by OIIO's ``make_texture`` (default
     settings) from ``texels`` written to a float EXR; cached by content."""
     import OpenImageIO as oiio
-    from ..images import write_exr
+    from ..images import temporary_name, write_exr
     rgb = texels if texels.shape[2] == 3 else np.repeat(texels, 3, axis=2)
     rgb = np.ascontiguousarray(rgb, dtype=np.float32)
     key = hashlib.sha1(rgb.tobytes() + str(rgb.shape).encode() +
@@ -146,7 +145,7 @@ def make_texture(texels: np.ndarray, cache_dir: Path) -> Path:
     if out.is_file():
         return out
     src = write_exr(folder / f"src-{key}.exr", {"RGB": rgb})
-    tmp = folder / f".tex-{key}.{os.getpid()}.tmp.exr"  # (this process's own name)
+    tmp = temporary_name(out)
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, str(src), str(tmp),
                                           oiio.ImageSpec()):
         raise RuntimeError(f"oiio:default: make_texture failed: {oiio.geterror()}")

@@ -19,13 +19,12 @@ Plain ``mitsuba`` (without ``mi-ellipse``) needs ``mi-ellipse textures`` once fi
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional
 
 import numpy as np
 
-from ..images import write_png
+from ..images import temporary_name, write_png
 
 __all__ = ["TEXTURES", "checker", "zoneplate", "write_texture", "write_textures",
            "write_missing", "default_texture_dir"]
@@ -84,9 +83,7 @@ def write_texture(name: str, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = TEXTURES[name]()
-    # Written through a temporary name of this process: a concurrent reader
-    # never sees half a file, and two writers never share one.
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    tmp = temporary_name(path)
     write_png(tmp, data)  # (uint8 sRGB, written as it is)
     tmp.replace(path)
     return path
